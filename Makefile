@@ -1,0 +1,38 @@
+# Two entry points: `make demo` and `make test`. Each installs whatever is missing first and is
+# idempotent: a stamp file records the pyproject it installed, so a second run installs nothing.
+SHELL := /bin/bash
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.diffav-installed
+LLVM_STAMP := .venv-llvm-ok
+OUT ?= demo_out
+
+.PHONY: demo test bench setup llvm clean
+
+setup: llvm $(STAMP)
+
+# Dr.Jit 1.5 aborts with Debian's default LLVM 15 on AVX-512 CPUs; install libllvm19 when no
+# LLVM >= 16 is present. DRJIT_LIBLLVM_PATH, when set, wins and nothing is installed.
+llvm:
+	@bash tools/ensure_llvm.sh
+
+$(VENV)/bin/python:
+	python3 -m venv $(VENV)
+	$(VENV)/bin/pip install -q --upgrade pip
+
+$(STAMP): pyproject.toml | $(VENV)/bin/python
+	$(VENV)/bin/pip install -q "torch==2.13.0"
+	$(VENV)/bin/pip install -q -e ".[dev]"
+	@cp pyproject.toml $(STAMP)
+
+demo: setup
+	$(VENV)/bin/diffav demo --out $(OUT)
+
+test: setup
+	$(PY) -m pytest -q tests
+
+bench: setup
+	$(PY) eval/bench_render.py
+
+clean:
+	rm -rf $(OUT) tests/_failures

@@ -1,0 +1,153 @@
+"""Anny (PyPI ``anny``, Apache-2.0 code, CC0 MakeHuman assets): the default, free body model.
+
+Anny's native frame is Z up with the body facing -Y; we rotate it into diffav's frame (Y up,
+facing +Z) so that every backend agrees. The first ``anny.Anny()`` on a machine builds a cache
+in ``~/.cache/anny`` (``ANNY_CACHE_DIR``) and takes about 45 s; later loads take about 0.5 s.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+
+import torch
+
+from diffav.body.base import COCO17_NAMES, PART_NAMES, BodyModel, BodyOutput, batch_size_of
+
+log = logging.getLogger(__name__)
+
+# Anny (x, y, z) -> diffav (x, z, -y): a proper rotation (-90 degrees about X).
+ANNY_TO_WORLD = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]], dtype=torch.float64)
+
+PHENOTYPES = ("gender", "age", "muscle", "weight", "height", "proportions")
+
+
+def bone_to_part(bone: str) -> str:
+    """Map an Anny bone name (e.g. ``"lowerarm02.L"``) to a name in :data:`PART_NAMES`."""
+    side = "l" if bone.endswith(".L") else "r" if bone.endswith(".R") else ""
+    base = bone.split(".")[0]
+    if base.startswith(("neck", "head", "eye", "jaw", "tongue")):
+        return "head"
+    if base.startswith(("shoulder", "upperarm")):
+        return f"upper_arm_{side}"
+    if base.startswith("lowerarm"):
+        return f"lower_arm_{side}"
+    if base.startswith(("wrist", "finger", "metacarpal")):
+        return f"hand_{side}"
+    if base.startswith("upperleg"):
+        return f"upper_leg_{side}"
+    if base.startswith("lowerleg"):
+        return f"lower_leg_{side}"
+    if base.startswith(("foot", "toe")):
+        return f"foot_{side}"
+    return "torso"  # root, pelvis, spine, clavicles
+
+
+@functools.lru_cache(maxsize=2)
+def _load_anny(dtype: torch.dtype):
+    import anny  # heavy: imports warp; kept out of `import diffav`
+
+    log.info("loading Anny (first run on a machine builds its cache, about 45 s)")
+    model = anny.Anny().to(dtype)
+    keypoints = anny.KeypointsRegressor.coco(model).to(dtype)
+    return model, keypoints
+
+
+class AnnyBody(BodyModel):
+    """Anny as a diffav :class:`BodyModel`: M(pose, shape, offsets) -> vertices.
+
+    Args:
+        dtype: float32 (fast) or float64 (gradient checks).
+
+    ``shape`` holds Anny's phenotypes ``gender, age, muscle, weight, height, proportions`` in
+    [0, 1] (0.5 is the average body). ``pose`` has one rotation per Anny bone (J = 104).
+    """
+
+    def __init__(self, dtype: torch.dtype = torch.float32):
+        super().__init__()
+        model, keypoints = _load_anny(dtype)
+        # Anny holds its own buffers; keep it out of the module tree so state_dict() stays empty.
+        object.__setattr__(self, "_anny", model)
+        object.__setattr__(self, "_keypoints", keypoints)
+        self.bone_names: tuple[str, ...] = tuple(model.bone_labels)
+        self.joint_names = tuple(keypoints.labels)
+        assert self.joint_names[:17] == COCO17_NAMES
+        self.register_buffer("faces", model.get_triangular_faces().long().clone(), persistent=False)
+        self.register_buffer("uv", model.texture_coordinates.to(dtype).clone(), persistent=False)
+        self.register_buffer("uv_faces", model.face_texture_coordinate_indices.long().clone(), persistent=False)
+        weights = model.vertex_bone_weights
+        dominant = model.vertex_bone_indices.gather(1, weights.argmax(1, keepdim=True))[:, 0]
+        bone_part = torch.tensor([PART_NAMES.index(bone_to_part(b)) for b in self.bone_names])
+        self.register_buffer("part_labels", bone_part[dominant.long()], persistent=False)
+        self.register_buffer("anny_to_world", ANNY_TO_WORLD.to(dtype), persistent=False)
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.bone_names)
+
+    @property
+    def shape_dim(self) -> int:
+        return len(PHENOTYPES)
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.uv.dtype
+
+    def default_shape(self, batch_size: int = 1) -> torch.Tensor:
+        return torch.full((batch_size, self.shape_dim), 0.5, dtype=self.dtype, device=self.uv.device)
+
+    def rest_pose(self, batch_size: int = 1) -> torch.Tensor:
+        """(B, J, 3) zeros: Anny's rest pose (arms down at about 45 degrees)."""
+        return torch.zeros(batch_size, self.num_joints, 3, dtype=self.dtype, device=self.uv.device)
+
+    def forward(self, pose=None, shape=None, offsets=None, transl=None) -> BodyOutput:
+        """See :meth:`BodyModel.forward`. pose: (B, 104, 3), shape: (B, 6) phenotypes in [0, 1]."""
+        import roma
+
+        m = self._anny
+        B = batch_size_of(pose, shape, offsets, transl)
+        if shape is None:
+            shape = self.default_shape(B)
+        if shape.shape[-1] != self.shape_dim:
+            raise ValueError(f"shape must be (B, {self.shape_dim}) phenotypes {PHENOTYPES}, got {tuple(shape.shape)}")
+        if pose is None:
+            pose = self.rest_pose(B)
+        if pose.shape[1:] != (self.num_joints, 3):
+            raise ValueError(f"pose must be (B, {self.num_joints}, 3) axis-angle, got {tuple(pose.shape)}")
+        if offsets is not None and offsets.shape[1:] != (self.num_vertices, 3):
+            raise ValueError(f"offsets must be (B, {self.num_vertices}, 3), got {tuple(offsets.shape)}")
+        C = self.anny_to_world
+        phen = shape.expand(B, -1)
+        coeffs = m._get_phenotype_blendshape_coefficients(
+            phen,
+            torch.zeros(B, len(m.local_change_labels), dtype=self.dtype, device=phen.device),
+            torch.zeros(B, len(m.facial_action_labels), dtype=self.dtype, device=phen.device),
+        )
+        rest = m.get_rest_model(coeffs)
+        # The root stays at rest inside Anny; the global orientation is applied below, in the
+        # world frame, so that pose[:, 0] means the same for every backend.
+        local = pose.clone() if pose.requires_grad else pose
+        rot = roma.rotvec_to_rotmat(torch.cat([torch.zeros_like(local[:, :1]), local[:, 1:]], dim=1))
+        delta = torch.zeros(B, self.num_joints, 4, 4, dtype=self.dtype, device=phen.device)
+        delta = delta + torch.eye(4, dtype=self.dtype, device=phen.device)
+        delta = torch.cat([torch.cat([rot, delta[..., :3, 3:]], dim=-1), delta[..., 3:, :]], dim=-2)
+        bone_transforms, _ = m.get_bone_transforms(delta, rest["rest_bone_poses"].expand(B, -1, 4, 4))
+        rest_v = rest["rest_vertices"].expand(B, -1, -1)
+        if offsets is not None:
+            clothed_rest = rest_v + offsets @ C  # world -> Anny axes is C^T; row vectors: D @ C
+            both = m.get_skinned_vertices(torch.cat([rest_v, clothed_rest]), torch.cat([bone_transforms, bone_transforms]))
+            naked, posed = both[:B], both[B:]
+        else:
+            clothed_rest = rest_v
+            naked = posed = m.get_skinned_vertices(rest_v, bone_transforms)
+        global_rot = roma.rotvec_to_rotmat(pose[:, 0]) @ C  # (B, 3, 3): Anny -> world, then orient
+        t = transl[:, None] if transl is not None else 0.0
+        vertices = posed @ global_rot.transpose(1, 2) + t
+        joints = self._keypoints({"vertices": naked}) @ global_rot.transpose(1, 2) + t
+        return BodyOutput(vertices=vertices, rest_vertices=clothed_rest @ C.T, joints=joints)
+
+
+@functools.lru_cache(maxsize=2)
+def default_body(dtype: torch.dtype = torch.float32) -> AnnyBody:
+    """A shared :class:`AnnyBody` (loading once per process)."""
+    return AnnyBody(dtype)

@@ -1,0 +1,1 @@
+"""Files in and out: atomic writes, images (PNG, EXR), meshes and JSON."""

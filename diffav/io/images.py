@@ -1,0 +1,91 @@
+"""Images: PNG previews (sRGB, 8 bit) and multichannel float EXR (OpenEXR), written atomically."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from diffav.errors import InputError
+from diffav.io.atomic import atomic_path
+
+
+def linear_to_srgb(x: np.ndarray) -> np.ndarray:
+    """Linear RGB in [0, 1] -> sRGB-encoded values in [0, 1]."""
+    x = np.clip(x, 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+
+
+def srgb_to_linear(x: np.ndarray) -> np.ndarray:
+    """sRGB-encoded values in [0, 1] -> linear RGB."""
+    x = np.clip(x, 0.0, 1.0)
+    return np.where(x <= 0.04045, x / 12.92, np.power((x + 0.055) / 1.055, 2.4))
+
+
+def to_uint8(x: np.ndarray) -> np.ndarray:
+    """[0, 1] floats -> uint8, rounded."""
+    return (np.clip(x, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Read an 8/16-bit image as float32 (H, W, C) in [0, 1] (values as stored, sRGB for photos)."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: image file not found")
+    try:
+        with Image.open(path) as im:
+            im.load()
+            mode = im.mode
+            if mode in ("I;16", "I;16B", "I"):
+                arr = np.asarray(im, dtype=np.float32) / 65535.0
+            else:
+                arr = np.asarray(im.convert("RGBA" if "A" in mode else "RGB"), dtype=np.float32) / 255.0
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
+        raise InputError(f"{path}: not a readable image ({exc.__class__.__name__}: {exc})") from None
+    return arr if arr.ndim == 3 else arr[..., None]
+
+
+def write_png(path: str | Path, image: np.ndarray) -> Path:
+    """Write (H, W), (H, W, 3) or (H, W, 4) uint8 (or [0, 1] float, stored as is) to PNG."""
+    from PIL import Image
+
+    arr = image if image.dtype == np.uint8 else to_uint8(image)
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        arr = arr[..., 0]
+    with atomic_path(path) as tmp:
+        Image.fromarray(arr).save(tmp, format="PNG")
+    return Path(path)
+
+
+def write_exr(path: str | Path, channels: dict[str, np.ndarray], half: bool = False) -> Path:
+    """Write named (H, W) float channels to one multichannel EXR (ZIP compressed)."""
+    import OpenEXR
+
+    if not channels:
+        raise ValueError("write_exr: no channels")
+    dtype = np.float16 if half else np.float32
+    data = {name: np.ascontiguousarray(np.asarray(c), dtype=dtype) for name, c in channels.items()}
+    shapes = {c.shape for c in data.values()}
+    if len(shapes) != 1 or len(next(iter(shapes))) != 2:
+        raise ValueError(f"write_exr: channels must share one (H, W) shape, got {shapes}")
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with atomic_path(path) as tmp:
+        with OpenEXR.File(header, data) as f:
+            f.write(str(tmp))
+    return Path(path)
+
+
+def read_exr(path: str | Path) -> dict[str, np.ndarray]:
+    """Read every channel of an EXR as (H, W) float32 arrays, by name."""
+    import OpenEXR
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: EXR file not found")
+    try:
+        with OpenEXR.File(str(path), separate_channels=True) as f:
+            return {name: np.asarray(ch.pixels, dtype=np.float32) for name, ch in f.channels().items()}
+    except Exception as exc:  # OpenEXR raises bare RuntimeErrors
+        raise InputError(f"{path}: not a readable EXR ({exc})") from None

@@ -1,0 +1,34 @@
+"""Every asset path diffav uses resolves here. Environment overrides:
+
+- ``DIFFAV_SCENES_DIR``: folder of scene presets (default: ``scenes/`` at the repository root).
+- ``DIFFAV_CACHE_DIR``: cache for derived data such as UV rasters (default ``~/.cache/diffav``).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def scenes_dir() -> Path:
+    return Path(os.environ.get("DIFFAV_SCENES_DIR", REPO_ROOT / "scenes"))
+
+
+def cache_dir() -> Path:
+    path = Path(os.environ.get("DIFFAV_CACHE_DIR", Path.home() / ".cache" / "diffav"))
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def anny_data_dir() -> Path:
+    """Anny's shipped assets (textures, poses, segmentation), inside its wheel."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("anny")
+    if spec is None or spec.origin is None:
+        from diffav.errors import MissingDependencyError
+
+        raise MissingDependencyError("the default body needs the 'anny' package: pip install anny")
+    return Path(spec.origin).parent / "data"

@@ -1,0 +1,145 @@
+"""The one place where torch meets Dr.Jit: a differentiable Mitsuba render as a torch op.
+
+Torch vertices and texture go in, a torch image comes out, and ``loss.backward()`` flows back
+into both through Mitsuba's differentiable integrators. Nothing else in diffav converts between
+the two frameworks.
+
+Speed levers, measured in ``eval/bench_render.py``: the scene is built once and only its
+parameters change between iterations; spp is low (2 by default); the projective integrator's
+visibility guiding is off (``guiding="none"``: about 35x faster than the default octree on a
+silhouette, and the loss fell as fast in our runs). ``dr.freeze`` aborted the process in
+Dr.Jit 1.5 on this kind of scene, so it is not used.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from diffav.errors import InputError
+from diffav.render.backend import ensure_backend
+from diffav.render.camera import Camera
+from diffav.render.mesh import RenderMesh
+from diffav.render.scene import RenderScene, RenderSettings, ScenePreset, load_preset
+
+
+@dataclass
+class DiffRenderConfig:
+    """Settings of the differentiable renderer.
+
+    Attributes:
+        spp: samples per pixel, primal and adjoint.
+        integrator: ``direct_projective`` (colour and silhouette-edge gradients w.r.t. vertices),
+            or ``prb`` (colour/texture gradients only, no visibility gradients; faster).
+        guiding: visibility-guiding of the projective integrator: ``none``, ``grid`` or ``octree``.
+        mode: ``rgb`` renders the lit, textured mesh over the preset's ambient colour;
+            ``silhouette`` renders 1 on the subject and 0 elsewhere (black subject on a white dome,
+            inverted).
+    """
+
+    spp: int = 2
+    integrator: str = "direct_projective"
+    guiding: str = "none"
+    mode: str = "rgb"
+
+    def __post_init__(self):
+        if self.spp <= 0:
+            raise InputError(f"spp must be positive, got {self.spp}")
+        if self.integrator not in ("direct_projective", "prb_projective", "prb", "direct"):
+            raise InputError(f"unknown differentiable integrator '{self.integrator}'")
+        if self.mode not in ("rgb", "silhouette"):
+            raise InputError(f"unknown mode '{self.mode}'; use 'rgb' or 'silhouette'")
+
+
+class DiffRenderer:
+    """A reusable differentiable render of one mesh from one camera.
+
+    Args:
+        mesh: the mesh; its vertex count and texture size are fixed for the renderer's life.
+        camera: the view.
+        preset: lighting; its ``ambient`` colour is the visible background here.
+        config: see :class:`DiffRenderConfig`.
+    """
+
+    def __init__(
+        self,
+        mesh: RenderMesh,
+        camera: Camera,
+        preset: ScenePreset | None = None,
+        config: DiffRenderConfig | None = None,
+    ):
+        ensure_backend(differentiable=True)
+        import drjit as dr
+        import mitsuba as mi
+
+        self.config = cfg = config or DiffRenderConfig()
+        preset = preset or load_preset("studio")
+        if cfg.mode == "silhouette":
+            preset = ScenePreset(name="silhouette", lights=[], ambient=1.0, background=(1.0, 1.0, 1.0))
+            mesh = RenderMesh(mesh.vertices, mesh.faces, mesh.uv, None, None, albedo=(0.0, 0.0, 0.0), name=mesh.name)
+        integrator = {"type": cfg.integrator, "hide_emitters": False}
+        if cfg.integrator.endswith("projective"):
+            integrator["guiding"] = cfg.guiding
+        if cfg.integrator.startswith("prb"):
+            integrator["max_depth"] = 3
+        self.rs = RenderScene([mesh], camera, preset, RenderSettings(spp=cfg.spp, sampler="independent"), integrator)
+        self.mesh = mesh
+        self.camera = camera
+        self._vkey = f"{mesh.name}.vertex_positions"
+        self._tkey = f"{mesh.name}.bsdf.reflectance.data"
+        self.has_texture = self._tkey in self.rs.params
+        params = self.rs.params
+        keep = [self._vkey] + ([self._tkey] if self.has_texture else [])
+        params.keep(keep)
+        self._params = params
+        self._dr, self._mi = dr, mi
+        self._fn = self._make_fn()
+
+    def _make_fn(self):
+        dr, mi = self._dr, self._mi
+        params, scene, vkey, tkey = self._params, self.rs.scene, self._vkey, self._tkey
+        has_tex = self.has_texture
+        silhouette = self.config.mode == "silhouette"
+
+        @dr.wrap(source="torch", target="drjit")
+        def render_op(vertices, texture, spp, seed):
+            # Assign .array: assigning the TensorXf itself loses the gradient (Dr.Jit 1.5).
+            params[vkey] = vertices.array
+            if has_tex:
+                params[tkey] = texture
+            params.update()
+            img = mi.render(scene, params, spp=spp, spp_grad=spp, seed=seed)
+            return 1.0 - img[..., 0:1] if silhouette else img[..., :3]
+
+        return render_op
+
+    def __call__(self, vertices: torch.Tensor, texture: torch.Tensor | None = None, seed: int = 0) -> torch.Tensor:
+        """Render.
+
+        Args:
+            vertices: (V, 3) float32 render-mesh vertices (seams split), metres.
+            texture: (H, W, 3) float32 linear RGB, the size given at construction; None keeps it.
+            seed: sampler seed; vary it across iterations for unbiased gradients.
+        Returns:
+            (H_img, W_img, 3) linear RGB, or (H_img, W_img, 1) silhouette in [0, 1].
+        """
+        if vertices.shape != (len(self.mesh.vertices), 3):
+            raise InputError(f"vertices must be ({len(self.mesh.vertices)}, 3), got {tuple(vertices.shape)}")
+        if texture is None:
+            if self.has_texture:
+                texture = torch.from_numpy(np.asarray(self.mesh.texture, np.float32))
+            else:
+                texture = torch.zeros(1, 1, 3)
+        elif not self.has_texture:
+            raise InputError("this renderer's mesh has no texture to optimise; build it with one")
+        elif texture.shape != tuple(self.mesh.texture.shape):
+            raise InputError(f"texture must be {tuple(self.mesh.texture.shape)}, got {tuple(texture.shape)}")
+        # Inputs must be float32 and contiguous for the zero-copy DLPack exchange.
+        return self._fn(vertices.float().contiguous(), texture.float().contiguous(), int(self.config.spp), int(seed))
+
+    def set_camera(self, camera: Camera) -> None:
+        """Change the view (same resolution)."""
+        self.rs.set_camera(camera)
+        self.camera = camera
