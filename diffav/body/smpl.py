@@ -66,7 +66,7 @@ PKL_TO_NPZ = (
 )
 _PKL_HINT = (
     "diffav never unpickles model files; convert the official, trusted .pkl once to .npz "
-    "(needs the chumpy and scipy packages, which the official files reference) with:\n  "
+    "(needs the chumpy and scipy packages, which the official files reference) with: "
     + PKL_TO_NPZ
 )
 

@@ -1,0 +1,1 @@
+"""The ``diffav`` command."""

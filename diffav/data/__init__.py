@@ -1,0 +1,1 @@
+"""Synthetic appearance and (later) datasets of clothed people."""

@@ -1,0 +1,152 @@
+"""Per-view files: one multichannel EXR, PNG previews and the camera JSON; plus contact sheets and
+turntable animations. Everything is written atomically (temporary file, then rename)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from diffav.io.atomic import atomic_path, write_json
+from diffav.io.images import linear_to_srgb, to_uint8, write_exr, write_png
+from diffav.render.camera import Camera
+from diffav.render.passes import RGBPass, SurfacePasses
+
+
+def label_palette(n: int = 256) -> np.ndarray:
+    """(n, 3) uint8 fixed, distinct colours; label 0 is black."""
+    rng = np.random.default_rng(7)
+    pal = np.zeros((n, 3), np.uint8)
+    golden = 0.618033988749895
+    for i in range(1, n):
+        h = (i * golden) % 1.0
+        s, v = 0.55 + 0.45 * rng.random(), 0.75 + 0.25 * rng.random()
+        k = np.array([5.0, 3.0, 1.0])
+        rgb = v - v * s * np.clip(np.minimum(np.mod(k + h * 6, 6), 4 - np.mod(k + h * 6, 6)), 0, 1)
+        pal[i] = to_uint8(rgb)
+    return pal
+
+
+def exr_channels(rgb: RGBPass | None, surf: SurfacePasses | None, passes: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Named (H, W) channels for the view's EXR. Names follow EXR habits (R, G, B, A, N.X, ...)."""
+    ch: dict[str, np.ndarray] = {}
+    if rgb is not None and "rgb" in passes:
+        ch.update(R=rgb.rgb[..., 0], G=rgb.rgb[..., 1], B=rgb.rgb[..., 2])
+    if rgb is not None and ("alpha" in passes or "rgb" in passes):
+        ch["A"] = rgb.alpha
+    if surf is not None:
+        if "uv" in passes:
+            ch.update({"uv.U": surf.uv[..., 0], "uv.V": surf.uv[..., 1], "uv.I": surf.part.astype(np.float32)})
+        if "part" in passes and "uv.I" not in ch:
+            ch["part"] = surf.part.astype(np.float32)
+        if "mask" in passes:
+            ch["mask"] = surf.mask.astype(np.float32)
+        if "depth" in passes:
+            ch["Z"] = surf.depth
+        if "normal" in passes:
+            ch.update({"N.X": surf.normal[..., 0], "N.Y": surf.normal[..., 1], "N.Z": surf.normal[..., 2]})
+        if "segmentation" in passes:
+            ch["segmentation"] = surf.segmentation.astype(np.float32)
+    return ch
+
+
+def previews(rgb: RGBPass | None, surf: SurfacePasses | None, passes: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """uint8 preview images by pass name."""
+    out: dict[str, np.ndarray] = {}
+    pal = label_palette()
+    if rgb is not None and "rgb" in passes:
+        out["rgb"] = to_uint8(linear_to_srgb(rgb.rgb))
+    if rgb is not None and "alpha" in passes:
+        out["alpha"] = to_uint8(rgb.alpha)
+    if surf is not None:
+        m = surf.mask
+        if "uv" in passes:
+            iuv = np.zeros(surf.uv.shape[:2] + (3,), np.float32)
+            iuv[..., 0], iuv[..., 1] = surf.uv[..., 0], surf.uv[..., 1]
+            iuv[..., 2] = np.where(m, surf.part / max(1, surf.part.max()), 0)
+            out["uv"] = to_uint8(iuv)
+        if "part" in passes:
+            out["part"] = pal[surf.part % len(pal)]
+        if "mask" in passes:
+            out["mask"] = to_uint8(m.astype(np.float32))
+        if "depth" in passes:
+            d = surf.depth
+            if m.any():
+                lo, hi = d[m].min(), d[m].max()
+                vis = np.where(m, 1.0 - 0.8 * (d - lo) / max(hi - lo, 1e-6), 0.0)
+            else:
+                vis = np.zeros_like(d)
+            out["depth"] = to_uint8(vis)
+        if "normal" in passes:
+            out["normal"] = to_uint8(np.where(m[..., None], surf.normal * 0.5 + 0.5, 0.0))
+        if "segmentation" in passes:
+            out["segmentation"] = pal[surf.segmentation % len(pal)]
+    return out
+
+
+def view_paths(out_dir: Path, name: str) -> dict[str, Path]:
+    return {"exr": out_dir / "views" / f"{name}.exr", "camera": out_dir / "cameras" / f"{name}.json"}
+
+
+def write_view(
+    out_dir: Path, cam: Camera, rgb: RGBPass | None, surf: SurfacePasses | None, passes: tuple[str, ...], png_level: int = 1
+) -> dict[str, np.ndarray]:
+    """Write one view's EXR, previews and camera. The camera JSON is written last: it marks the
+    view as complete for resumed runs. Returns the previews."""
+    p = view_paths(out_dir, cam.name)
+    (out_dir / "views").mkdir(parents=True, exist_ok=True)
+    (out_dir / "cameras").mkdir(parents=True, exist_ok=True)
+    write_exr(p["exr"], exr_channels(rgb, surf, passes))
+    prev = previews(rgb, surf, passes)
+    from PIL import Image
+
+    for pname, img in prev.items():
+        with atomic_path(out_dir / "views" / f"{cam.name}_{pname}.png") as tmp:
+            Image.fromarray(img).save(tmp, format="PNG", compress_level=png_level)
+    write_json(p["camera"], cam.to_dict())
+    return prev
+
+
+def view_done(out_dir: Path, cam: Camera) -> bool:
+    p = view_paths(out_dir, cam.name)
+    return p["exr"].is_file() and p["camera"].is_file()
+
+
+def contact_sheet(images: list[np.ndarray], columns: int | None = None, labels: list[str] | None = None, tile: int = 192) -> np.ndarray:
+    """(H, W, 3) uint8 grid of the images, each scaled to ``tile`` pixels high."""
+    import cv2
+
+    if not images:
+        raise ValueError("contact_sheet: no images")
+    n = len(images)
+    columns = columns or int(np.ceil(np.sqrt(n * 1.5)))
+    rows = int(np.ceil(n / columns))
+    h0, w0 = images[0].shape[:2]
+    tw = max(1, int(round(tile * w0 / h0)))
+    sheet = np.full((rows * tile, columns * tw, 3), 255, np.uint8)
+    for i, img in enumerate(images):
+        if img.ndim == 2:
+            img = np.repeat(img[..., None], 3, 2)
+        small = cv2.resize(img[..., :3], (tw, tile), interpolation=cv2.INTER_AREA)
+        if labels:
+            cv2.putText(small, labels[i], (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (20, 20, 20), 1, cv2.LINE_AA)
+        r, c = divmod(i, columns)
+        sheet[r * tile : (r + 1) * tile, c * tw : (c + 1) * tw] = small
+    return sheet
+
+
+def write_animation(path: Path, frames: list[np.ndarray], fps: int = 12) -> Path:
+    """Write frames (H, W, 3) uint8 as an animated GIF, or MP4 when the suffix is .mp4
+    (needs ``imageio-ffmpeg``: ``pip install 'diffav[video]'``)."""
+    import imageio.v3 as iio
+
+    if path.suffix.lower() == ".mp4":
+        from diffav.errors import require
+
+        require("imageio_ffmpeg", "video", "MP4 output")
+        with atomic_path(path) as tmp:
+            iio.imwrite(tmp, np.stack(frames), fps=fps, codec="libx264", plugin="pyav" if False else None)
+        return path
+    with atomic_path(path) as tmp:
+        iio.imwrite(tmp, np.stack(frames), extension=".gif", duration=int(1000 / fps), loop=0)
+    return path
