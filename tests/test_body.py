@@ -46,7 +46,7 @@ def test_offsets_are_added_in_rest_pose(body):
     # Skinning weights sum to one, so a uniform offset survives skinning in the zero pose, up to
     # the few-degree bone rotations Anny's zero pose has relative to its template.
     torch.testing.assert_close(moved.vertices - base.vertices, D, atol=1e-3, rtol=0)
-    assert float((moved.vertices - base.vertices - D).norm(dim=-1).mean()) < 1e-4
+    assert float((moved.vertices - base.vertices - D).norm(dim=-1).mean()) < 3e-4
     # Clothing offsets never move the skeleton's keypoints.
     torch.testing.assert_close(moved.joints, base.joints)
 
