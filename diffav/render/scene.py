@@ -236,8 +236,10 @@ class RenderScene:
             "type": "perspective",
             "fov": cam.fov_x_deg,
             "fov_axis": "x",
-            "principal_point_offset_x": float((cam.K[0, 2] - (cam.width - 1) / 2) / cam.width),
-            "principal_point_offset_y": float((cam.K[1, 2] - (cam.height - 1) / 2) / cam.height),
+            # Mitsuba's offsets are fractions of the film, with the opposite sign to OpenCV's
+            # principal-point shift (checked by tests/test_camera.py).
+            "principal_point_offset_x": float(-(cam.K[0, 2] - (cam.width - 1) / 2) / cam.width),
+            "principal_point_offset_y": float(-(cam.K[1, 2] - (cam.height - 1) / 2) / cam.height),
             "near_clip": 0.01,
             "far_clip": 1000.0,
             "to_world": mi.ScalarTransform4f((cam.cam_to_world @ CV_TO_MI).tolist()),
