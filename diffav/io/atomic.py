@@ -11,6 +11,37 @@ from pathlib import Path
 from diffav.errors import InputError
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def check_writable_dir(path: str | Path) -> Path:
+    """Check, without creating anything, that ``path`` is a folder files can be written in (or
+    could be created as one). Lets a job reject a bad ``--out`` before any expensive work.
+
+    Raises:
+        InputError: ``path`` or one of its parents is a file, or the nearest existing folder
+            cannot be written.
+    """
+    path = Path(path)
+    probe = path
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        where = "is a file" if probe == path else f"is under {probe}, which is a file"
+        raise InputError(f"{path}: output folder cannot be written ({where})")
+    try:
+        with tempfile.NamedTemporaryFile(dir=probe, prefix=".probe-", delete=True):
+            pass
+    except OSError as exc:
+        raise InputError(f"{path}: output folder cannot be written ({exc.strerror or exc})") from None
+    return path
+
+
 def ensure_writable_dir(path: str | Path) -> Path:
     """Create ``path`` if needed and check that files can be written in it."""
     path = Path(path)
@@ -28,13 +59,15 @@ def atomic_path(target: str | Path):
     """Yield a temporary path in the target's folder; on success rename it onto ``target``.
 
     The temporary name keeps the target's suffix, so writers that pick a format from the
-    extension (OpenEXR, PIL, imageio) still work.
+    extension (OpenEXR, PIL, imageio) still work. The file gets the usual permissions
+    (0666 less the umask), not mkstemp's private 0600.
     """
     target = Path(target)
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.stem}.", suffix=f".tmp{target.suffix}")
     os.close(fd)
     try:
         yield Path(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, target)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

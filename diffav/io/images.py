@@ -47,6 +47,30 @@ def read_image(path: str | Path) -> np.ndarray:
     return arr if arr.ndim == 3 else arr[..., None]
 
 
+def read_label_map(path: str | Path) -> np.ndarray:
+    """Read an integer label image as (H, W) int32 labels, values as stored: the palette index of
+    a paletted PNG, the grey level of an 8/16-bit grey image, the red channel of an RGB(A) one."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: label image not found")
+    try:
+        with Image.open(path) as im:
+            im.load()
+            if im.mode in ("P", "L", "I", "I;16", "I;16B", "I;16L"):
+                arr = np.asarray(im)
+            elif im.mode == "PA":
+                arr = np.asarray(im)[..., 0]
+            elif im.mode in ("1", "LA"):
+                arr = np.asarray(im.convert("L"))
+            else:
+                arr = np.asarray(im.convert("RGB"))[..., 0]
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
+        raise InputError(f"{path}: not a readable label image ({exc.__class__.__name__}: {exc})") from None
+    return np.ascontiguousarray(arr, dtype=np.int32)
+
+
 def write_png(path: str | Path, image: np.ndarray) -> Path:
     """Write (H, W), (H, W, 3) or (H, W, 4) uint8 (or [0, 1] float, stored as is) to PNG."""
     from PIL import Image

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +11,20 @@ from diffav.errors import InputError
 from diffav.io.images import read_image, srgb_to_linear
 from diffav.render.mesh import RenderMesh
 
+log = logging.getLogger(__name__)
+
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".stl", ".off")
+
+
+def _material_color(mat) -> np.ndarray | None:
+    """Linear RGB of a material's base colour (sRGB uint8 in trimesh), or None."""
+    col = getattr(mat, "main_color", None) if mat is not None else None
+    if col is None:
+        return None
+    col = np.asarray(col, dtype=np.float32).reshape(-1)
+    if col.size < 3 or not np.isfinite(col[:3]).all():
+        return None
+    return srgb_to_linear(col[:3] / 255.0)
 
 
 def _texture_of(geom) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -22,72 +36,105 @@ def _texture_of(geom) -> tuple[np.ndarray | None, np.ndarray | None]:
     mat = getattr(vis, "material", None)
     img = None
     if mat is not None:
-        img = getattr(mat, "image", None) or getattr(mat, "baseColorTexture", None)
+        img = getattr(mat, "image", None)
+        if img is None:
+            img = getattr(mat, "baseColorTexture", None)
     if uv is None or len(uv) != len(geom.vertices):
         return None, None
+    uv = np.asarray(uv, np.float32)
+    if not np.isfinite(uv).all():
+        return None, None
     if img is None:
-        return np.asarray(uv, np.float32), None
+        return uv, None
     arr = np.asarray(img.convert("RGB"), dtype=np.float32) / 255.0
-    return np.asarray(uv, np.float32), srgb_to_linear(arr)
+    return uv, srgb_to_linear(arr)
 
 
 def _vertex_colors_of(geom) -> np.ndarray | None:
     vis = getattr(geom, "visual", None)
-    if vis is None or getattr(vis, "kind", None) != "vertex":
+    if vis is None or getattr(vis, "kind", None) not in ("vertex", "face"):
         return None
-    cols = np.asarray(vis.vertex_colors, dtype=np.float32)[:, :3] / 255.0
-    return srgb_to_linear(cols)
+    # For face colours trimesh averages the faces around each vertex.
+    cols = np.asarray(vis.vertex_colors, dtype=np.float32)
+    if cols.ndim != 2 or len(cols) != len(geom.vertices) or cols.shape[1] < 3:
+        return None
+    return srgb_to_linear(cols[:, :3] / 255.0)
 
 
-def load_meshes(path: str | Path, texture: str | Path | None = None, name: str = "mesh") -> list[RenderMesh]:
+def read_texture(texture: str | Path) -> np.ndarray:
+    """(H, W, 3) linear RGB of an sRGB image file given with ``--texture``."""
+    img = read_image(texture)
+    if img.shape[2] < 3:
+        img = np.repeat(img[..., :1], 3, axis=2)
+    return srgb_to_linear(img[..., :3])
+
+
+def load_meshes(path: str | Path, texture: str | Path | np.ndarray | None = None, name: str = "mesh") -> list[RenderMesh]:
     """Load every triangle mesh in a file, in the file's own units and axes.
 
     Args:
         path: a mesh file trimesh reads.
-        texture: an image that replaces the file's texture (the mesh needs uv coordinates).
+        texture: an image (path, or (H, W, 3) linear RGB array) that replaces the file's texture
+            (the mesh needs uv coordinates).
     Raises:
         InputError: missing, unreadable or empty file; no faces; NaN vertices; bad texture.
     """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: mesh file not found")
+    if not path.is_file():
+        raise InputError(f"{path}: is a folder, not a mesh file")
+    # Read the texture first: a bad --texture fails before the (slower) mesh parse.
+    override = None
+    if texture is not None:
+        override = read_texture(texture) if not isinstance(texture, np.ndarray) else np.asarray(texture, np.float32)
+
     import trimesh
 
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: mesh file not found")
     try:
         loaded = trimesh.load(path, process=False, force=None)
     except Exception as exc:  # trimesh raises many types for corrupt files
-        raise InputError(f"{path}: not a readable mesh ({exc.__class__.__name__}: {str(exc)[:200]})") from None
+        msg = str(exc).splitlines()[0][:200] if str(exc) else ""
+        raise InputError(f"{path}: not a readable mesh ({exc.__class__.__name__}: {msg})") from None
     if isinstance(loaded, trimesh.Scene):
         geoms = []
-        for node in loaded.graph.nodes_geometry:
-            transform, gname = loaded.graph[node]
-            g = loaded.geometry[gname].copy()
-            g.apply_transform(transform)
-            geoms.append(g)
+        try:
+            for node in loaded.graph.nodes_geometry:
+                transform, gname = loaded.graph[node]
+                g = loaded.geometry[gname].copy()
+                g.apply_transform(transform)
+                geoms.append(g)
+        except Exception as exc:  # a broken scene graph in a GLB/GLTF
+            raise InputError(f"{path}: not a readable mesh (bad scene graph: {exc.__class__.__name__}: {exc})") from None
     else:
         geoms = [loaded]
+    others = [g for g in geoms if not isinstance(g, trimesh.Trimesh)]
     geoms = [g for g in geoms if isinstance(g, trimesh.Trimesh)]
     if not geoms:
-        raise InputError(f"{path}: contains no triangle mesh")
-    override = None
-    if texture is not None:
-        override = srgb_to_linear(read_image(texture)[..., :3])
+        what = f" (only {', '.join(sorted({type(g).__name__ for g in others}))})" if others else ""
+        raise InputError(f"{path}: contains no triangle mesh{what}")
     meshes = []
     for i, g in enumerate(geoms):
         verts = np.asarray(g.vertices, dtype=np.float64)
         faces = np.asarray(g.faces, dtype=np.int64)
-        if len(faces) == 0:
+        if len(faces) == 0 or len(verts) == 0:
             raise InputError(f"{path}: mesh has no faces")
         if not np.isfinite(verts).all():
             raise InputError(f"{path}: vertices contain NaN or infinite values")
+        if faces.min() < 0 or faces.max() >= len(verts):
+            raise InputError(f"{path}: face indices out of range")
         uv, tex = _texture_of(g)
         if override is not None:
             if uv is None:
                 raise InputError(f"{path}: --texture needs a mesh with uv coordinates, and this one has none")
             tex = override
         colors = _vertex_colors_of(g) if tex is None else None
+        albedo = None
+        if tex is None and colors is None:
+            albedo = _material_color(getattr(getattr(g, "visual", None), "material", None))
         mname = f"{name}_{i}" if len(geoms) > 1 else name
-        meshes.append(RenderMesh(verts, faces, uv=uv, texture=tex, vertex_colors=colors, name=mname))
+        extra = {"albedo": tuple(float(a) for a in albedo)} if albedo is not None else {}
+        meshes.append(RenderMesh(verts, faces, uv=uv, texture=tex, vertex_colors=colors, name=mname, **extra))
     return meshes
 
 

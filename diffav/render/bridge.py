@@ -121,13 +121,14 @@ class DiffRenderer:
         Args:
             vertices: (V, 3) float32 render-mesh vertices (seams split), metres.
             texture: (H, W, 3) float32 linear RGB, the size given at construction; None keeps it.
+                Ignored in silhouette mode.
             seed: sampler seed; vary it across iterations for unbiased gradients.
         Returns:
             (H_img, W_img, 3) linear RGB, or (H_img, W_img, 1) silhouette in [0, 1].
         """
         if vertices.shape != (len(self.mesh.vertices), 3):
             raise InputError(f"vertices must be ({len(self.mesh.vertices)}, 3), got {tuple(vertices.shape)}")
-        if texture is None:
+        if texture is None or self.config.mode == "silhouette":  # a silhouette ignores colour
             if self.has_texture:
                 texture = torch.from_numpy(np.asarray(self.mesh.texture, np.float32))
             else:

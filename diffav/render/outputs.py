@@ -88,11 +88,35 @@ def view_paths(out_dir: Path, name: str) -> dict[str, Path]:
     return {"exr": out_dir / "views" / f"{name}.exr", "camera": out_dir / "cameras" / f"{name}.json"}
 
 
+def preview_key(passes: tuple[str, ...]) -> str:
+    """The pass whose preview stands for the view in contact sheets and animations: rgb when
+    rendered, else the first requested pass in :data:`PASSES` order (as :func:`previews` does)."""
+    from diffav.render.passes import PASSES
+
+    return next(p for p in PASSES if p in passes)
+
+
+def preview_path(out_dir: Path, name: str, key: str) -> Path:
+    return out_dir / "views" / f"{name}_{key}.png"
+
+
+def as_rgb8(img: np.ndarray) -> np.ndarray:
+    """(H, W), (H, W, 1), (H, W, 3) or (H, W, 4) image -> (H, W, 3) uint8."""
+    img = np.asarray(img)
+    if img.dtype != np.uint8:
+        img = to_uint8(img)
+    if img.ndim == 2:
+        img = img[..., None]
+    if img.shape[2] == 1:
+        img = np.repeat(img, 3, axis=2)
+    return np.ascontiguousarray(img[..., :3])
+
+
 def write_view(
     out_dir: Path, cam: Camera, rgb: RGBPass | None, surf: SurfacePasses | None, passes: tuple[str, ...], png_level: int = 1
 ) -> dict[str, np.ndarray]:
     """Write one view's EXR, previews and camera. The camera JSON is written last: it marks the
-    view as complete for resumed runs. Returns the previews."""
+    view as complete for resumed runs (it also records the passes). Returns the previews."""
     p = view_paths(out_dir, cam.name)
     (out_dir / "views").mkdir(parents=True, exist_ok=True)
     (out_dir / "cameras").mkdir(parents=True, exist_ok=True)
@@ -101,15 +125,39 @@ def write_view(
     from PIL import Image
 
     for pname, img in prev.items():
-        with atomic_path(out_dir / "views" / f"{cam.name}_{pname}.png") as tmp:
+        with atomic_path(preview_path(out_dir, cam.name, pname)) as tmp:
             Image.fromarray(img).save(tmp, format="PNG", compress_level=png_level)
-    write_json(p["camera"], cam.to_dict())
+    write_json(p["camera"], {**cam.to_dict(), "passes": list(passes)})
     return prev
 
 
-def view_done(out_dir: Path, cam: Camera) -> bool:
+def view_done(out_dir: Path, cam: Camera, passes: tuple[str, ...] | None = None) -> bool:
+    """Whether a view was already written completely for this camera (and these passes): its
+    EXR, its preview and its camera JSON exist, and the JSON holds the same camera."""
+    import json
+
     p = view_paths(out_dir, cam.name)
-    return p["exr"].is_file() and p["camera"].is_file()
+    if not (p["exr"].is_file() and p["camera"].is_file()):
+        return False
+    try:
+        d = json.loads(p["camera"].read_text())
+        same = (
+            int(d["width"]) == cam.width
+            and int(d["height"]) == cam.height
+            and np.allclose(np.asarray(d["K"], np.float64), cam.K, rtol=1e-9, atol=1e-9)
+            and np.allclose(np.asarray(d["R"], np.float64), cam.R, rtol=1e-9, atol=1e-9)
+            and np.allclose(np.asarray(d["t"], np.float64), cam.t, rtol=1e-9, atol=1e-9)
+        )
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    if not same:
+        return False
+    if passes is not None:
+        if "passes" in d and tuple(d["passes"]) != tuple(passes):
+            return False
+        if not preview_path(out_dir, cam.name, preview_key(passes)).is_file():
+            return False
+    return True
 
 
 def contact_sheet(images: list[np.ndarray], columns: int | None = None, labels: list[str] | None = None, tile: int = 192) -> np.ndarray:
@@ -137,16 +185,39 @@ def contact_sheet(images: list[np.ndarray], columns: int | None = None, labels: 
 
 def write_animation(path: Path, frames: list[np.ndarray], fps: int = 12) -> Path:
     """Write frames (H, W, 3) uint8 as an animated GIF, or MP4 when the suffix is .mp4
-    (needs ``imageio-ffmpeg``: ``pip install 'diffav[video]'``)."""
-    import imageio.v3 as iio
+    (needs ``imageio-ffmpeg``: ``pip install 'diffav[video]'``).
 
-    if path.suffix.lower() == ".mp4":
+    Raises:
+        MissingDependencyError: MP4 asked for without ``imageio-ffmpeg``.
+    """
+    path = Path(path)
+    if not frames:
+        raise ValueError("write_animation: no frames")
+    if fps <= 0:
+        raise ValueError(f"write_animation: fps must be positive, got {fps}")
+    frames = [as_rgb8(f) for f in frames]
+    if len({f.shape for f in frames}) != 1:
+        raise ValueError(f"write_animation: frames differ in size: {sorted({f.shape for f in frames})}")
+    suffix = path.suffix.lower()
+    if suffix == ".mp4":
         from diffav.errors import require
 
         require("imageio_ffmpeg", "video", "MP4 output")
+        import imageio.v2 as iio2
+
+        # libx264 with yuv420p needs even sizes: pad by repeating the last row/column.
+        h, w = frames[0].shape[:2]
+        stack = np.stack(frames)
+        stack = np.pad(stack, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
         with atomic_path(path) as tmp:
-            iio.imwrite(tmp, np.stack(frames), fps=fps, codec="libx264", plugin="pyav" if False else None)
+            iio2.mimwrite(
+                tmp, list(stack), format="FFMPEG", fps=fps, codec="libx264", pixelformat="yuv420p", macro_block_size=1
+            )
         return path
+    if suffix != ".gif":
+        raise ValueError(f"write_animation: unknown animation format '{path.suffix}' (use .gif or .mp4)")
+    import imageio.v3 as iio
+
     with atomic_path(path) as tmp:
-        iio.imwrite(tmp, np.stack(frames), extension=".gif", duration=int(1000 / fps), loop=0)
+        iio.imwrite(tmp, np.stack(frames), extension=".gif", duration=max(10, int(round(1000 / fps))), loop=0)
     return path

@@ -1,0 +1,126 @@
+"""Gradients through the torch <-> Dr.Jit bridge, against finite differences of the same render.
+
+The same sampler seed is used on both sides of each difference, so texture derivatives are
+exact up to float rounding, and vertex (silhouette-edge) derivatives carry only the projective
+integrator's Monte Carlo noise.
+"""
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import quad_mesh
+from diffav.errors import InputError
+from diffav.render.camera import Camera, intrinsics, look_at
+from diffav.render.scene import ScenePreset
+
+RES = 48
+
+
+@pytest.fixture(scope="module")
+def setup(backend):
+    from diffav.render.bridge import DiffRenderConfig, DiffRenderer
+
+    rng = np.random.default_rng(0)
+    tex = rng.uniform(0.1, 0.3, (8, 8, 3)).astype(np.float32)
+    mesh = quad_mesh(4, texture=tex)
+    R, t = look_at([0.1, 0.05, 2.0], [0, 0, 0])
+    cam = Camera(intrinsics(RES, RES, 40), R, t, RES, RES)
+    preset = ScenePreset(name="test", lights=[], ambient=0.5, background=(0.5, 0.5, 0.5))
+    weights = torch.from_numpy(rng.uniform(0, 1, (RES, RES, 3)).astype(np.float32))
+    rgb = DiffRenderer(mesh, cam, preset, DiffRenderConfig(spp=32))
+    sil = DiffRenderer(mesh, cam, preset, DiffRenderConfig(spp=32, mode="silhouette"))
+    return mesh, tex, weights, rgb, sil
+
+
+def _loss(renderer, v, tex, weights, seed=5):
+    img = renderer(v, tex, seed=seed)
+    return (img * weights[..., : img.shape[-1]]).sum()
+
+
+def _directional(renderer, v0, t0, weights, dv=None, dt=None, eps=1e-2):
+    v = v0.clone().requires_grad_(True)
+    t = t0.clone().requires_grad_(True)
+    _loss(renderer, v, t, weights).backward()
+    ad = 0.0
+    if dv is not None:
+        ad += float((v.grad * dv).sum())
+    if dt is not None:
+        ad += float((t.grad * dt).sum())
+    dv = torch.zeros_like(v0) if dv is None else dv
+    dt = torch.zeros_like(t0) if dt is None else dt
+    with torch.no_grad():
+        fd = (float(_loss(renderer, v0 + eps * dv, t0 + eps * dt, weights)) - float(_loss(renderer, v0 - eps * dv, t0 - eps * dt, weights))) / (2 * eps)
+    return ad, fd
+
+
+def test_texture_gradient_matches_finite_differences(setup):
+    mesh, tex, weights, rgb, _ = setup
+    v0, t0 = torch.from_numpy(mesh.vertices.copy()), torch.from_numpy(tex.copy())
+    dt = torch.zeros_like(t0)
+    dt[2:5, 2:6] = 1.0
+    dt[6, 1, 2] = -2.0
+    ad, fd = _directional(rgb, v0, t0, weights, dt=dt, eps=0.05)
+    assert abs(fd) > 1.0
+    assert ad == pytest.approx(fd, rel=0.01)
+
+
+@pytest.mark.parametrize("direction", ["scale", "right_edge"])
+def test_vertex_gradient_matches_finite_differences(setup, direction):
+    mesh, tex, weights, rgb, _ = setup
+    v0, t0 = torch.from_numpy(mesh.vertices.copy()), torch.from_numpy(tex.copy())
+    if direction == "scale":
+        dv = v0.clone()
+        dv[:, 2] = 0
+    else:
+        dv = torch.zeros_like(v0)
+        dv[v0[:, 0] > 0.49, 0] = 1.0
+    ad, fd = _directional(rgb, v0, t0, weights, dv=dv)
+    assert abs(fd) > 1.0
+    assert ad == pytest.approx(fd, rel=0.1)
+
+
+def test_silhouette_gradient(setup):
+    mesh, tex, weights, _, sil = setup
+    v0, t0 = torch.from_numpy(mesh.vertices.copy()), torch.from_numpy(tex.copy())
+    with torch.no_grad():
+        img = sil(v0)
+    assert img.shape == (RES, RES, 1)
+    assert float(img.max()) == pytest.approx(1.0, abs=1e-4) and float(img.min()) == pytest.approx(0.0, abs=1e-4)
+    dv = v0.clone()
+    dv[:, 2] = 0
+    ad, fd = _directional(sil, v0, t0, weights, dv=dv)
+    assert ad == pytest.approx(fd, rel=0.1)
+    # Growing the quad grows the silhouette: the plain sum must increase.
+    v = v0.clone().requires_grad_(True)
+    sil(v).sum().backward()
+    assert float((v.grad * dv).sum()) > 0
+
+
+def test_optimisation_recovers_texture_and_scale(setup):
+    """A few Adam steps of the bridge pull a wrong texture and size towards the target."""
+    mesh, tex, _, rgb, _ = setup
+    v0, t0 = torch.from_numpy(mesh.vertices.copy()), torch.from_numpy(tex.copy())
+    with torch.no_grad():
+        target = rgb(v0, t0, seed=100)
+    scale = torch.tensor(0.85, requires_grad=True)
+    texp = torch.full_like(t0, 0.5).requires_grad_(True)
+    opt = torch.optim.Adam([scale, texp], lr=0.03)
+    losses = []
+    for it in range(12):
+        opt.zero_grad()
+        v = v0 * torch.stack([scale, scale, torch.tensor(1.0)])
+        loss = ((rgb(v, texp, seed=it) - target) ** 2).mean()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.5 * losses[0]
+    assert abs(scale.item() - 1.0) < abs(0.85 - 1.0)
+
+
+def test_bad_inputs(setup):
+    mesh, tex, _, rgb, _ = setup
+    with pytest.raises(InputError, match="vertices"):
+        rgb(torch.zeros(3, 3))
+    with pytest.raises(InputError, match="texture"):
+        rgb(torch.from_numpy(mesh.vertices), torch.zeros(4, 4, 3))
