@@ -226,6 +226,7 @@ class RenderScene:
         self.scene = mi.load_dict(scene)
         self.params = mi.traverse(self.scene)
         self._background_cache: dict = {}
+        self.set_camera(camera)  # makes the camera and light transforms opaque from the start
 
     def _sensor_dict(self, cam: Camera) -> dict:
         mi = self.mi
@@ -272,14 +273,23 @@ class RenderScene:
             self.params = mi.traverse(self.scene)
             self.camera = cam
             return
-        p["sensor.to_world"] = mi.ScalarTransform4f((cam.cam_to_world @ CV_TO_MI).tolist())
+        p["sensor.to_world"] = self._opaque_transform(cam.cam_to_world @ CV_TO_MI)
         if self.preset.follow_camera:
             for light in self.preset.lights:
                 key = f"light_{light.name}.to_world"
                 if key in p:
-                    p[key] = mi.ScalarTransform4f(_light_to_world(light, cam.cam_to_world).tolist())
+                    p[key] = self._opaque_transform(_light_to_world(light, cam.cam_to_world))
         p.update()
         self.camera = cam
+
+    def _opaque_transform(self, M: np.ndarray):
+        # A transform assigned as a literal is baked into the compiled kernel, so every new view
+        # would recompile (about 0.3 s at 512²); an opaque one is a kernel input instead.
+        import drjit as dr
+
+        T = self.mi.Transform4f(self.mi.Matrix4f(np.asarray(M, np.float64).tolist()))
+        dr.make_opaque(T)
+        return T
 
     def _scene_dict_with_sensor(self, cam: Camera) -> dict:
         # Rebuilding from the existing plugin objects keeps meshes and textures as they are.

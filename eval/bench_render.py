@@ -1,0 +1,170 @@
+"""Render benchmarks for diffav. Writes rows to BENCHMARKS.md (appending a dated section).
+
+    .venv/bin/python eval/bench_render.py [--quick]
+
+Times are medians over repeats after one warm-up (which pays the JIT compile), taken after the
+result is in numpy, so Dr.Jit's asynchronous launches are counted. Noise is the RMSE against a
+1024-spp reference of the same view, inside the image.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def machine() -> str:
+    cpu = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import os
+
+    return f"{os.cpu_count()} cores, {cpu}, {platform.system()}"
+
+
+def timed(fn, repeats=3):
+    fn()  # warm-up: JIT compile
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts)
+
+
+def body_scene(res, spp, sampler="multijitter"):
+    from diffav.render.camera import RigConfig, orbit_rig
+    from diffav.render.job import default_body_meshes
+    from diffav.render.scene import RenderScene, RenderSettings, load_preset
+
+    meshes, _ = default_body_meshes()
+    lo, hi = meshes[0].vertices.min(0), meshes[0].vertices.max(0)
+    rig = RigConfig(target=tuple(((lo + hi) / 2).tolist()), subject_height=float(hi[1] - lo[1]))
+    cam = orbit_rig(8, res, res, rig)[1]
+    return RenderScene(meshes, cam, load_preset("studio"), RenderSettings(spp=spp, sampler=sampler)), meshes
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="fewer repeats and views (smoke run)")
+    ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
+    args = ap.parse_args()
+    reps = 1 if args.quick else 3
+
+    import diffav
+
+    backend = diffav.set_backend()
+    from diffav.render.passes import render_rgb, render_surface
+
+    rows = []
+
+    def row(bench, config, value, unit, target="", ok=""):
+        rows.append((bench, config, f"{value:.3f} {unit}" if isinstance(value, float) else str(value), target, ok))
+        print(f"{bench:40s} {config:48s} {rows[-1][2]:>14s} {target} {ok}", flush=True)
+
+    # Path tracing, per image.
+    for res in (256, 512):
+        rs, _ = body_scene(res, 64)
+        for spp in (16, 64, 256):
+            t = timed(lambda: render_rgb(rs, spp=spp), reps)
+            tgt, ok = ("", "")
+            if res == 512 and spp == 64:
+                tgt, ok = "< 0.8 s", "yes" if t < 0.8 else "no"
+            row("path traced RGB", f"{res}² {spp} spp multijitter", t, "s", tgt, ok)
+
+    # Noise against a high-spp reference, per sampler, 512² 64 spp.
+    rs, _ = body_scene(512, 64)
+    ref = render_rgb(rs, spp=1024, seed=12345).rgb
+    for sampler in ("independent", "multijitter", "ldsampler", "stratified"):
+        rs_s, _ = body_scene(512, 64, sampler)
+        t = timed(lambda: render_rgb(rs_s, spp=64, seed=1), reps)
+        err = float(np.sqrt(np.mean((render_rgb(rs_s, spp=64, seed=1).rgb - ref) ** 2)))
+        row("noise (RMSE vs 1024 spp) / time", f"512² 64 spp {sampler}", f"{err:.4f} RMSE, {t:.3f} s", "", "default" if sampler == "multijitter" else "")
+
+    # Surface (AOV) passes: one ray cast gives uv, part, mask, depth, normal, segmentation.
+    for res in (256, 512):
+        rs, _ = body_scene(res, 64)
+        t = timed(lambda: render_surface(rs), reps)
+        tgt, ok = ("< 0.5 s", "yes" if t < 0.5 else "no") if res == 512 else ("", "")
+        row("surface passes (full AOV set)", f"{res}² uv+part+mask+depth+normal+seg", t, "s", tgt, ok)
+
+    # Differentiable forward + backward, body model included.
+    import torch
+
+    from diffav.body import default_body
+    from diffav.render.bridge import DiffRenderConfig, DiffRenderer
+    from diffav.render.camera import RigConfig, orbit_rig
+    from diffav.render.mesh import body_render_mesh
+
+    body = default_body()
+    out = body()
+    tex = np.full((512, 512, 3), 0.5, np.float32)
+    mesh, split = body_render_mesh(out.vertices[0].numpy(), body.faces.numpy(), body.uv.numpy(), body.uv_faces.numpy(), texture=tex)
+    lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
+    cam = orbit_rig(1, 256, 256, RigConfig(target=tuple(((lo + hi) / 2).tolist()), subject_height=float(hi[1] - lo[1])))[0]
+    vi = torch.from_numpy(split.vertex_index)
+    for mode, integ, guiding in (("rgb", "direct_projective", "none"), ("silhouette", "direct_projective", "none"), ("rgb", "prb", "none")):
+        R = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=2, integrator=integ, guiding=guiding, mode=mode))
+        with torch.no_grad():
+            target = R(torch.from_numpy(mesh.vertices)).detach()
+        shape = torch.full((1, 6), 0.45, requires_grad=True)
+        texp = torch.full((512, 512, 3), 0.4, requires_grad=True)
+        it = [0]
+
+        def step():
+            it[0] += 1
+            v = body(shape=shape).vertices[0][vi]
+            loss = ((R(v, texp, seed=it[0]) - target) ** 2).mean()
+            loss.backward()
+
+        t = timed(step, max(reps, 3) + 2)
+        tgt, ok = ("< 0.5 s", "yes" if t < 0.5 else "no") if integ == "direct_projective" and mode == "rgb" else ("", "")
+        row("differentiable fwd+bwd (body incl.)", f"256² 2 spp {integ} {mode}, guiding={guiding}", t, "s", tgt, ok)
+
+    # Turntable job: diffav's own overhead (set-up, conversions, file writing) vs render time.
+    from diffav.render.job import RenderJobConfig, run_render
+
+    views = 8 if args.quick else 36
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = RenderJobConfig(out=tmp, views=views, res=512, spp=64, rig="turntable", progress=False, animation="gif")
+        t0 = time.perf_counter()
+        s = run_render(cfg)
+        wall = time.perf_counter() - t0
+    sec = s["seconds"]
+    overhead = wall - sec["render"]
+    # Body loading and procedural texture painting happen once per job; report them apart.
+    row("turntable job", f"{views} views 512² 64 spp, passes {cfg.passes}", f"{wall:.2f} s wall, {sec['render']:.2f} s rendering", "")
+    ratio = (sec["io"] + (wall - sec["total"])) / sec["render"]
+    row("turntable overhead: I/O+conversions / render", f"{views} views 512² 64 spp", f"{100 * ratio:.1f} %", "", "< 10 %", "yes" if ratio < 0.1 else "no")
+    ratio_all = overhead / sec["render"]
+    row("turntable overhead incl. set-up / render", f"{views} views (set-up {sec['setup']:.2f} s)", f"{100 * ratio_all:.1f} %", "", "< 10 %", "yes" if ratio_all < 0.1 else "no")
+
+    stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
+    out = Path(args.out)
+    head = "# diffav benchmarks\n\nRows are appended by the scripts in `eval/`. Each section is one run on one machine; compare numbers only within a section.\n"
+    text = out.read_text() if out.exists() else head
+    sec_md = [f"\n## bench_render.py, {stamp}\n", f"Machine: {machine()}; Mitsuba {backend.variant}.\n", "| benchmark | configuration | result | target | met |", "|---|---|---|---|---|"]
+    sec_md += [f"| {b} | {c} | {v} | {t} | {o} |" for b, c, v, t, o in rows]
+    from diffav.io.atomic import write_bytes
+
+    write_bytes(out, (text + "\n".join(sec_md) + "\n").encode())
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
