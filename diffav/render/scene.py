@@ -150,6 +150,21 @@ def _mesh_to_mitsuba(mesh: RenderMesh, mi):
     return m
 
 
+def auto_sampler(spp: int) -> str:
+    """The lowest-noise Mitsuba sampler that renders exactly ``spp`` samples.
+
+    multijitter and ldsampler were equally good on our scenes (``eval/bench_render.py``), but
+    multijitter rounds the count up to a product of two near-equal integers and ldsampler to a
+    power of two; the independent sampler takes any count but needs about 4x the samples.
+    """
+    root = int(round(spp**0.5))
+    if root * root == spp:
+        return "multijitter"
+    if spp & (spp - 1) == 0:
+        return "ldsampler"
+    return "independent"
+
+
 @dataclass
 class RenderSettings:
     """How RGB images are path traced.
@@ -157,19 +172,21 @@ class RenderSettings:
     Attributes:
         spp: samples per pixel.
         max_depth: path length (-1 unbounded); 4 bounces is plenty for a person in a studio.
-        sampler: Mitsuba sampler; ``multijitter`` gives about 4x less variance than
-            ``independent`` at equal spp on these scenes.
+        sampler: Mitsuba sampler, or ``auto`` (see :func:`auto_sampler`); ``multijitter``
+            gives about 4x less variance than ``independent`` at equal spp on these scenes.
         rfilter: reconstruction filter (``box`` keeps pixels independent, like the AOV passes).
     """
 
     spp: int = 64
     max_depth: int = 5
-    sampler: str = "multijitter"
+    sampler: str = "auto"
     rfilter: str = "box"
 
     def __post_init__(self):
         if int(self.spp) <= 0:
             raise InputError(f"spp must be positive, got {self.spp}")
+        if self.sampler == "auto":
+            self.sampler = auto_sampler(int(self.spp))
 
 
 class RenderScene:
