@@ -114,6 +114,13 @@ class BodyModel(torch.nn.Module):
         a, b, c = lab[:, 0], lab[:, 1], lab[:, 2]
         return torch.where((b == c) & (a != b), b, a)
 
+    def uv_part_map(self, resolution: int | tuple[int, int]):
+        """(H, W) int64 body-part region map in UV, 0 outside the layout (see :data:`PART_NAMES`)."""
+        from diffav.uv import part_map, rasterize_uv
+
+        raster = rasterize_uv(self.uv.cpu().numpy(), self.uv_faces.cpu().numpy(), resolution)
+        return part_map(raster, self.face_part_labels().cpu().numpy())
+
     def forward(
         self,
         pose: torch.Tensor | None = None,
@@ -125,7 +132,8 @@ class BodyModel(torch.nn.Module):
 
         Args:
             pose: (B, J, 3) axis-angle rotations, radians. ``pose[:, 0]`` is the global orientation
-                in the world frame, about the body's origin; the rest are local joint rotations.
+                in the world frame, about the body's root (Anny: the origin of its frame, at the
+                pelvis; SMPL: the pelvis joint); the rest are local joint rotations.
                 None is the rest pose.
             shape: (B, S) shape parameters. None is the average body.
             offsets: (B, V, 3) free-form offsets D in metres, world axes, added in the rest pose.
