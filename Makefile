@@ -4,7 +4,6 @@ SHELL := /bin/bash
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.diffav-installed
-LLVM_STAMP := .venv-llvm-ok
 OUT ?= demo_out
 
 .PHONY: demo test bench setup llvm clean

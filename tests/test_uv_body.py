@@ -16,7 +16,8 @@ def test_raster_covers_layout(body, topo):
     faces, uv, uv_faces = topo
     r = rasterize_uv(uv, uv_faces, 512)
     a = uv[uv_faces]
-    area = 0.5 * np.abs(np.cross(a[:, 1] - a[:, 0], a[:, 2] - a[:, 0])).sum()
+    e1, e2 = a[:, 1] - a[:, 0], a[:, 2] - a[:, 0]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
     assert r.mask.mean() == pytest.approx(area, abs=0.01)
     assert (r.face_index[r.mask] >= 0).all() and (r.face_index[~r.mask] == -1).all()
 
