@@ -7,12 +7,25 @@ import logging
 import os
 import sys
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Union
 
 import tyro
 
 from diffav.errors import DiffavError
 from diffav.render.job import RenderJobConfig
+
+_MESH_HELP = (
+    "a mesh file trimesh reads (OBJ/PLY/GLB, textured or with vertex colours); omit it to render "
+    "the default body (Anny) in a procedural texture."
+)
+
+
+@dataclass
+class RenderCommand(RenderJobConfig):
+    """Render a mesh (or the default body) from a camera rig: every pass per view, a contact sheet, a turntable animation. A rerun resumes."""
+
+    # Positional anywhere on the line: `diffav render --res 64 mesh.obj` works too.
+    mesh: Annotated[str | None, tyro.conf.Positional, tyro.conf.arg(metavar="[MESH]", help=_MESH_HELP)] = None
 
 
 @dataclass
@@ -82,8 +95,31 @@ def _info(cfg: InfoConfig) -> int:
     return 0
 
 
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or exc.__class__.__name__
+
+
+def _mesh_option_to_positional(args: list[str]) -> list[str]:
+    """Accept the older ``--mesh FILE`` / ``--mesh=FILE`` spelling of the positional MESH."""
+    out, mesh = [], None
+    i = 0
+    while i < len(args):
+        a = args[i]
+        if a == "--mesh" and i + 1 < len(args):
+            mesh = args[i + 1]
+            i += 2
+            continue
+        if a.startswith("--mesh="):
+            mesh = a.split("=", 1)[1]
+            i += 1
+            continue
+        out.append(a)
+        i += 1
+    return out if mesh is None else [mesh, *out]
+
+
 COMMANDS = {
-    "render": (_render, RenderJobConfig),
+    "render": (_render, RenderCommand),
     "demo": (_demo, DemoConfig),
     "info": (_info, InfoConfig),
 }
@@ -91,24 +127,29 @@ COMMANDS = {
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``diffav`` command. Errors the user can fix print one line, exit 2."""
-    logging.basicConfig(level=os.environ.get("DIFFAV_LOG", "WARNING"), format="diffav: %(message)s")
-    argv = sys.argv[1:] if argv is None else argv
-    # MESH is positional for `render`; tyro wants it as --mesh.
-    if argv and argv[0] == "render" and len(argv) > 1 and not argv[1].startswith("-"):
-        argv = ["render", "--mesh", argv[1], *argv[2:]]
-    subcommands = {name: Annotated[cls, tyro.conf.subcommand(name, description=cls.__doc__)] for name, (_, cls) in COMMANDS.items()}
-    from typing import Union
-
+    level = os.environ.get("DIFFAV_LOG", "WARNING").upper()
+    if not isinstance(logging.getLevelName(level), int):
+        level = "WARNING"  # a typo in DIFFAV_LOG must not turn into a traceback
+    logging.basicConfig(level=level, format="diffav: %(message)s")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "render":
+        argv = ["render", *_mesh_option_to_positional(argv[1:])]
+    subcommands = [Annotated[cls, tyro.conf.subcommand(name, description=cls.__doc__)] for name, (_, cls) in COMMANDS.items()]
     try:
-        cfg = tyro.cli(Union[tuple(subcommands.values())], args=argv, prog="diffav")  # type: ignore[arg-type]
+        cfg = tyro.cli(Union[tuple(subcommands)], args=argv, prog="diffav")  # type: ignore[arg-type]
     except SystemExit as exc:
-        return int(exc.code or 0)
-    fn = next(f for f, cls in COMMANDS.values() if isinstance(cfg, cls))
+        code = exc.code
+        return code if isinstance(code, int) else (0 if code is None else 2)
+    fn = next(f for f, cls in COMMANDS.values() if type(cfg) is cls)
     try:
         return fn(cfg)
     except DiffavError as exc:
-        print(f"diffav: error: {exc}", file=sys.stderr)
+        print(f"diffav: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except OSError as exc:  # disk full, folder removed mid-job, ...: not a bug, no traceback
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"diffav: error: {where}{exc.strerror or _one_line(exc)}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("diffav: interrupted; finished views are kept, rerun the same command to resume", file=sys.stderr)
         return 130

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -17,7 +18,7 @@ from typing import Literal
 import numpy as np
 
 from diffav.errors import InputError
-from diffav.io.atomic import ensure_writable_dir, write_json
+from diffav.io.atomic import check_writable_dir, ensure_writable_dir, write_json
 from diffav.io.images import write_png
 
 log = logging.getLogger(__name__)
@@ -34,8 +35,9 @@ class RenderJobConfig:
         out: output folder.
         rig: camera rig: ``orbit`` (N views around the vertical axis), ``frontal`` (K random,
             roughly frontal views, yaw in [-pi/2, pi/2]), ``turntable``, or ``camera`` (--camera).
-        views: number of views.
-        res: image width and height, pixels.
+        views: number of views (rig 'camera' renders every camera of the file instead).
+        res: image width and height, pixels (rig 'camera': the width; the height keeps the
+            camera's aspect ratio).
         spp: path-tracing samples per pixel.
         passes: comma-separated passes: rgb, alpha, uv, part, mask, depth, normal, segmentation.
         preset: scene preset name in scenes/ (studio, plain, image_bg) or a JSON path.
@@ -47,7 +49,10 @@ class RenderJobConfig:
         seed: seed for random rigs and the sampler.
         animation: turntable animation format (gif, mp4 or none).
         fps: animation frame rate.
-        resume: skip views already written.
+        resume: skip views already written (same camera, same passes).
+        progress: show a progress bar.
+        labels: a label image in the mesh's UV space (paletted or grey PNG: one integer label per
+            texel) for the segmentation pass; the mesh needs uv coordinates.
     """
 
     mesh: str | None = None
@@ -73,17 +78,125 @@ class RenderJobConfig:
 
 
 def _parse_background(bg: str | None):
+    """None, an RGB triple, ``"gradient"`` or an image path (checked to be readable)."""
     if bg is None:
         return None
-    if bg == "gradient" or Path(bg).suffix:
+    if bg == "gradient":
         return bg
+    parts = [x.strip() for x in bg.split(",")]
+    if len(parts) > 1:
+        try:
+            rgb = tuple(float(x) for x in parts)
+        except ValueError:
+            raise InputError(f"background '{bg}': give 'r,g,b' in [0, 1], 'gradient' or an image path") from None
+        if len(rgb) != 3:
+            raise InputError(f"background '{bg}': give three comma-separated values")
+        if not all(math.isfinite(c) and c >= 0 for c in rgb):
+            raise InputError(f"background '{bg}': values must be finite and non-negative")
+        return rgb
+    if Path(bg).suffix:
+        from diffav.io.images import read_image
+
+        read_image(bg)  # fail now, not after the mesh is loaded
+        return bg
+    raise InputError(f"background '{bg}': give 'r,g,b' in [0, 1], 'gradient' or an image path")
+
+
+def _validate(cfg: RenderJobConfig) -> tuple[str, ...]:
+    """Cheap checks of every option, before any mesh is loaded. Returns the passes."""
+    from diffav.render.camera import RIGS
+    from diffav.render.passes import parse_passes
+
+    passes = parse_passes(cfg.passes)
+    for name in ("res", "spp", "views", "fps"):
+        value = getattr(cfg, name)
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
+            raise InputError(f"--{name} must be a positive integer, got {value!r}")
+    if cfg.seed < 0:
+        raise InputError(f"--seed must be non-negative, got {cfg.seed}")
+    if not (math.isfinite(cfg.fov) and 0 < cfg.fov < 180):
+        raise InputError(f"--fov must be in (0, 180) degrees, got {cfg.fov}")
+    if not (math.isfinite(cfg.elevation) and -90 < cfg.elevation < 90):
+        raise InputError(f"--elevation must be in (-90, 90) degrees, got {cfg.elevation}")
+    if cfg.rig not in RIGS:
+        raise InputError(f"unknown rig '{cfg.rig}'; choose one of {', '.join(RIGS)}")
+    if cfg.up not in ("y", "z"):
+        raise InputError(f"--up must be 'y' or 'z', got {cfg.up!r}")
+    if cfg.animation not in ("gif", "mp4", "none"):
+        raise InputError(f"--animation must be gif, mp4 or none, got {cfg.animation!r}")
+    if cfg.rig == "camera" and cfg.camera is None:
+        raise InputError("rig 'camera' needs a camera JSON (--camera FILE)")
+    if cfg.camera is not None and cfg.rig != "camera":
+        raise InputError(f"--camera is only used by --rig camera (the rig is '{cfg.rig}')")
+    if cfg.texture is not None and cfg.mesh is None:
+        raise InputError("--texture needs a MESH; the default body already has its own texture")
+    if cfg.mesh is not None:
+        mp = Path(cfg.mesh)
+        if not mp.exists():
+            raise InputError(f"{mp}: mesh file not found")
+        if not mp.is_file():
+            raise InputError(f"{mp}: is a folder, not a mesh file")
+    if cfg.animation == "mp4":
+        from diffav.errors import require
+
+        require("imageio_ffmpeg", "video", "MP4 output")
+    return passes
+
+
+def _safe_name(name: str) -> bool:
+    return bool(re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}", name or ""))
+
+
+def load_user_cameras(path: str | Path, width: int) -> list:
+    """The cameras of a camera JSON (one camera or a list), scaled to ``width`` pixels wide with
+    their aspect ratio kept (all to the first camera's size), named for their view files."""
+    from diffav.render.camera import Camera
+
+    path = Path(path)
     try:
-        rgb = tuple(float(x) for x in bg.split(","))
-    except ValueError:
-        raise InputError(f"background '{bg}': give 'r,g,b' in [0, 1], 'gradient' or an image path") from None
-    if len(rgb) != 3:
-        raise InputError(f"background '{bg}': give three comma-separated values")
-    return rgb
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: camera file not found") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a folder, not a camera JSON") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: not a readable camera JSON ({exc})") from None
+    items = data if isinstance(data, list) else [data]
+    if not items:
+        raise InputError(f"{path}: the camera list is empty")
+    cams = []
+    for i, d in enumerate(items):
+        if not isinstance(d, dict):
+            raise InputError(f"{path}: camera {i} is not a JSON object (needs K, R, t, width, height)")
+        c = Camera.from_dict(d, f"{path} (camera {i})")
+        if not (np.isfinite(c.K).all() and np.isfinite(c.R).all() and np.isfinite(c.t).all()):
+            raise InputError(f"{path}: camera {i} has NaN or infinite values")
+        if c.K[0, 0] <= 0 or c.K[1, 1] <= 0:
+            raise InputError(f"{path}: camera {i} has a non-positive focal length")
+        if not np.allclose(c.R @ c.R.T, np.eye(3), atol=1e-4) or np.linalg.det(c.R) < 0:
+            raise InputError(f"{path}: camera {i}: R is not a rotation matrix")
+        cams.append(c)
+    w0, h0 = cams[0].width, cams[0].height
+    height = max(1, int(round(width * h0 / w0)))
+    names = [c.name for c in cams]
+    keep_names = all(_safe_name(n) for n in names) and len(set(names)) == len(names)
+    out = []
+    for i, c in enumerate(cams):
+        if abs(c.K[0, 0] - c.K[1, 1]) > 1e-6 * c.K[0, 0]:
+            raise InputError(f"{path}: camera {i} ('{names[i]}') has non-square pixels (fx != fy), which is not supported")
+        if (c.width, c.height) != (width, height):
+            c = c.resized(width, height)
+            # Rounding the height to whole pixels leaves fx and fy a hair apart; the renderer
+            # (horizontal FOV, square pixels) renders fy = fx, so the JSON says so too.
+            if abs(c.K[1, 1] / c.K[0, 0] - 1) > 1.0 / min(width, height):
+                raise InputError(
+                    f"{path}: camera {i} ('{names[i]}') is {cams[i].width}x{cams[i].height}, another aspect ratio "
+                    f"than the first camera's {w0}x{h0}; give cameras of one aspect ratio"
+                )
+            c.K[1, 1] = c.K[0, 0]
+        c.name = c.name if keep_names else f"view_{i:03d}"
+        out.append(c)
+    return out
 
 
 def default_body_meshes(texture_res: int = 1024, seed: int = 0):
@@ -113,97 +226,121 @@ def default_body_meshes(texture_res: int = 1024, seed: int = 0):
 
 
 def run_render(cfg: RenderJobConfig) -> dict:
-    """Run the job; returns a summary (also written to ``OUT/render.json``)."""
-    from diffav.io.mesh import bounds, load_meshes
+    """Run the job; returns a summary (also written to ``OUT/render.json``).
+
+    Every option is checked, and the camera, texture and label files read, before the mesh is
+    loaded; the output folder is created only once the inputs are known to be good.
+
+    Raises:
+        InputError: a bad option or input file (nothing is written then).
+        MissingDependencyError: ``animation="mp4"`` without ``imageio-ffmpeg``.
+    """
+    from diffav.io.images import read_image, read_label_map
+    from diffav.io.mesh import bounds, load_meshes, read_texture
     from diffav.render.camera import RigConfig, make_rig
-    from diffav.render.outputs import contact_sheet, view_done, write_animation, write_view
-    from diffav.render.passes import SURFACE_PASSES, parse_passes, render_rgb, render_surface
+    from diffav.render.outputs import (
+        as_rgb8,
+        contact_sheet,
+        preview_key,
+        preview_path,
+        view_done,
+        write_animation,
+        write_view,
+    )
+    from diffav.render.passes import SURFACE_PASSES, render_rgb, render_surface
     from diffav.render.scene import RenderScene, RenderSettings, load_preset
 
     t_start = time.perf_counter()
-    passes = parse_passes(cfg.passes)
-    if cfg.res <= 0:
-        raise InputError(f"--res must be positive, got {cfg.res}")
-    if cfg.spp <= 0:
-        raise InputError(f"--spp must be positive, got {cfg.spp}")
-    if cfg.views <= 0:
-        raise InputError(f"--views must be positive, got {cfg.views}")
+    passes = _validate(cfg)
     preset = load_preset(cfg.preset)
     bg = _parse_background(cfg.background)
     if bg is not None:
         preset.background = bg
-    if cfg.texture is not None and cfg.mesh is None:
-        raise InputError("--texture needs a MESH; the default body already has its own texture")
-    out_dir = ensure_writable_dir(cfg.out)
+    user_cams = load_user_cameras(cfg.camera, cfg.res) if cfg.rig == "camera" else None
+    texture = read_texture(cfg.texture) if cfg.texture is not None else None
+    label_map = read_label_map(cfg.labels) if cfg.labels is not None else None
+    check_writable_dir(cfg.out)
 
     if cfg.mesh is None:
         meshes, info = default_body_meshes(seed=cfg.seed)
     else:
-        meshes = load_meshes(cfg.mesh, cfg.texture)
+        meshes = load_meshes(cfg.mesh, texture)
         info = {"subject": str(cfg.mesh)}
         if cfg.up == "z":
+            # z-up (x, y, z) -> y-up (x, z, -y): a proper rotation, the front (-Y) turns to +Z.
             rot = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], np.float32)
             for m in meshes:
                 m.vertices = np.ascontiguousarray(m.vertices @ rot.T)
-    if cfg.labels is not None:
-        from diffav.io.images import read_image
-
-        lab = read_image(cfg.labels)
+    if label_map is not None:
         for m in meshes:
-            m.label_map = np.rint(lab[..., 0] * 255).astype(np.int32)
+            if m.uv is None:
+                raise InputError(f"{cfg.labels}: --labels needs a mesh with uv coordinates, and '{m.name}' has none")
+            m.label_map = label_map
     lo, hi = bounds(meshes)
     centre = (lo + hi) / 2
     height = float(max(hi[1] - lo[1], 0.6 * np.linalg.norm(hi - lo), 1e-6))
-    rig = RigConfig(
-        target=tuple(centre.tolist()), subject_height=height, fov_x_deg=cfg.fov, elevation=math.radians(cfg.elevation)
-    )
-    cams = make_rig(cfg.rig, cfg.views, cfg.res, cfg.res, rig, seed=cfg.seed, camera_file=cfg.camera)
-    if cfg.rig == "camera":
-        cams = [c if c.name else _named(c, i) for i, c in enumerate(cams)]
+    if user_cams is not None:
+        cams = user_cams
     else:
-        cams = [_named(c, i) for i, c in enumerate(cams)]
+        # A user's mesh: frame its bounding sphere, so it stays in view from every side whatever
+        # its depth (framing the height alone cuts off the near side of deep objects). The
+        # default body (shallow, upright) keeps the rig's person framing.
+        margin = 0.1
+        distance = None
+        if cfg.mesh is not None:
+            radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-6)
+            distance = radius * (1 + margin) / math.sin(math.radians(cfg.fov) / 2)
+        rig = RigConfig(
+            target=tuple(centre.tolist()),
+            distance=distance,
+            subject_height=height,
+            fov_x_deg=cfg.fov,
+            elevation=math.radians(cfg.elevation),
+            margin=margin,
+        )
+        cams = [_named(c, i) for i, c in enumerate(make_rig(cfg.rig, cfg.views, cfg.res, cfg.res, rig, seed=cfg.seed))]
 
     rs = RenderScene(meshes, cams[0], preset, RenderSettings(spp=cfg.spp))
+    out_dir = ensure_writable_dir(cfg.out)
     t_setup = time.perf_counter() - t_start
     want_rgb = "rgb" in passes or "alpha" in passes
     want_surf = any(p in passes for p in SURFACE_PASSES)
+    key = preview_key(passes)
     t_render = t_io = 0.0
     rendered = skipped = 0
-    frames, sheet_imgs = [], []
+    frames: list[np.ndarray] = []
+    names: list[str] = []
     from tqdm import tqdm
 
     for i, cam in enumerate(tqdm(cams, desc="render", unit="view", disable=not cfg.progress)):
-        key = "rgb" if "rgb" in passes else None
-        if cfg.resume and view_done(out_dir, cam):
-            skipped += 1
-            prev_path = out_dir / "views" / f"{cam.name}_{key or passes[0]}.png"
-            if prev_path.is_file():
-                from diffav.io.images import read_image
-
-                img = (read_image(prev_path)[..., :3] * 255 + 0.5).astype(np.uint8)
+        if cfg.resume and view_done(out_dir, cam, passes):
+            try:
+                img = as_rgb8(read_image(preview_path(out_dir, cam.name, key)))
+            except InputError:
+                img = None  # an unreadable preview: render the view again
+            if img is not None and img.shape[:2] == (cam.height, cam.width):
+                skipped += 1
                 frames.append(img)
-                sheet_imgs.append(img)
-            continue
+                names.append(cam.name)
+                continue
         t0 = time.perf_counter()
         rs.set_camera(cam)
-        rgb = render_rgb(rs, seed=cfg.seed * 100003 + i) if want_rgb else None
+        seed = (cfg.seed * 100003 + i) & 0xFFFFFFFF
+        rgb = render_rgb(rs, seed=seed) if want_rgb else None
         surf = render_surface(rs) if want_surf else None
         t1 = time.perf_counter()
         prev = write_view(out_dir, cam, rgb, surf, passes)
         t_io += time.perf_counter() - t1
         t_render += t1 - t0
         rendered += 1
-        img = prev.get("rgb", next(iter(prev.values())))
-        if img.ndim == 2:
-            img = np.repeat(img[..., None], 3, 2)
-        frames.append(img)
-        sheet_imgs.append(img)
+        frames.append(as_rgb8(prev[key]))
+        names.append(cam.name)
 
     t2 = time.perf_counter()
     outputs = {"views": str(out_dir / "views"), "cameras": str(out_dir / "cameras")}
     write_json(out_dir / "cameras.json", [c.to_dict() for c in cams])
     if frames:
-        sheet = contact_sheet(sheet_imgs[:48], labels=[c.name for c in cams[:48]])
+        sheet = contact_sheet(frames[:48], labels=names[:48])
         write_png(out_dir / "contact_sheet.png", sheet)
         outputs["contact_sheet"] = str(out_dir / "contact_sheet.png")
         if cfg.animation != "none" and len(frames) > 1:
@@ -213,7 +350,7 @@ def run_render(cfg: RenderJobConfig) -> dict:
     t_io += time.perf_counter() - t2
     total = time.perf_counter() - t_start
     summary = {
-        "config": asdict(cfg),
+        "config": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
         "backend": rs.backend.variant,
         "views": len(cams),
         "rendered": rendered,
