@@ -20,13 +20,16 @@ class MissingDependencyError(DiffavError, ImportError):
     """An optional package is needed for this feature."""
 
 
-def require(module: str, extra: str, feature: str):
-    """Import an optional module, or fail with the pip command that provides it."""
+def require(module: str, extra: str, feature: str, package: str | None = None):
+    """Import an optional module, or fail with the pip command that provides it.
+
+    ``package`` is the PyPI name when it differs from the module's (imageio-ffmpeg).
+    """
     import importlib
 
     try:
         return importlib.import_module(module)
     except ImportError as exc:
         raise MissingDependencyError(
-            f"{feature} needs the '{module}' package: pip install 'diffav[{extra}]' ({exc})"
+            f"{feature} needs the '{package or module}' package: pip install 'diffav[{extra}]' ({exc})"
         ) from None

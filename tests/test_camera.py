@@ -6,7 +6,7 @@ import pytest
 import trimesh
 
 from diffav.errors import InputError
-from diffav.render.camera import Camera, RigConfig, frontal_rig, intrinsics, look_at, make_rig, orbit_rig, turntable_rig
+from diffav.render.camera import Camera, frontal_rig, intrinsics, look_at, make_rig, orbit_rig, turntable_rig
 from diffav.render.mesh import RenderMesh
 
 

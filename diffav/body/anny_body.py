@@ -7,8 +7,12 @@ in ``~/.cache/anny`` (``ANNY_CACHE_DIR``) and takes about 45 s; later loads take
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
+import os
+import sys
+from pathlib import Path
 
 import torch
 
@@ -45,12 +49,40 @@ def bone_to_part(bone: str) -> str:
 
 @functools.lru_cache(maxsize=2)
 def _load_anny(dtype: torch.dtype):
-    import anny  # heavy: imports warp; kept out of `import diffav`
+    cache = Path(os.environ.get("ANNY_CACHE_DIR", Path.home() / ".cache" / "anny"))
+    if not cache.is_dir() or not any(cache.iterdir()):
+        print(f"diffav: building Anny's model cache in {cache} (first use on this machine, about 45 s)", file=sys.stderr)
+    # warp prints a banner, a CUDA-driver notice and kernel-compile lines from native code on
+    # import and on the first skinning call; keep them out of CLI output. Errors still raise.
+    with _quiet_native_output():
+        import anny  # heavy: imports warp; kept out of `import diffav`
 
-    log.info("loading Anny (first run on a machine builds its cache, about 45 s)")
-    model = anny.Anny().to(dtype)
-    keypoints = anny.KeypointsRegressor.coco(model).to(dtype)
+        model = anny.Anny().to(dtype)
+        keypoints = anny.KeypointsRegressor.coco(model).to(dtype)
+        model()  # compiles warp's skinning kernel now, quietly
     return model, keypoints
+
+
+@contextlib.contextmanager
+def _quiet_native_output():
+    if os.environ.get("DIFFAV_VERBOSE"):
+        yield
+        return
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)
 
 
 class AnnyBody(BodyModel):

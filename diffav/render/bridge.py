@@ -88,7 +88,7 @@ class DiffRenderer:
         self.mesh = mesh
         self.camera = camera
         self._vkey = f"{mesh.name}.vertex_positions"
-        self._tkey = f"{mesh.name}.bsdf.reflectance.data"
+        self._tkey = f"{mesh.name}.bsdf.brdf_0.reflectance.data"
         self.has_texture = self._tkey in self.rs.params
         params = self.rs.params
         keep = [self._vkey] + ([self._tkey] if self.has_texture else [])

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -228,7 +229,7 @@ def make_rig(
     kind: str, views: int, width: int, height: int, rig: RigConfig | None = None, seed: int = 0, camera_file: str | None = None
 ) -> list[Camera]:
     """Cameras for a named rig: ``orbit``, ``frontal``, ``turntable`` or ``camera`` (a user's JSON,
-    one camera or a list, rescaled to ``width`` x ``height``)."""
+    one camera or a list, scaled to ``width`` pixels wide, aspect kept; ``height`` is then unused)."""
     if kind == "orbit":
         return orbit_rig(views, width, height, rig)
     if kind == "frontal":
@@ -238,14 +239,59 @@ def make_rig(
     if kind == "camera":
         if camera_file is None:
             raise InputError("rig 'camera' needs a camera JSON (--camera FILE)")
-        path = Path(camera_file)
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise InputError(f"{path}: camera file not found") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise InputError(f"{path}: not a readable camera JSON ({exc})") from None
-        items = data if isinstance(data, list) else [data]
-        cams = [Camera.from_dict(d, str(path)) for d in items]
-        return [c if (c.width, c.height) == (width, height) else c.resized(width, height) for c in cams]
+        return load_user_cameras(camera_file, width)
     raise InputError(f"unknown rig '{kind}'; choose one of {', '.join(RIGS)}")
+
+
+def _safe_name(name: str) -> bool:
+    return bool(re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}", name or ""))
+
+
+def load_user_cameras(path: str | Path, width: int) -> list:
+    """The cameras of a camera JSON (one camera or a list), scaled to ``width`` pixels wide with
+    their aspect ratio kept (all to the first camera's size), named for their view files."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: camera file not found") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a folder, not a camera JSON") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: not a readable camera JSON ({exc})") from None
+    items = data if isinstance(data, list) else [data]
+    if not items:
+        raise InputError(f"{path}: the camera list is empty")
+    cams = []
+    for i, d in enumerate(items):
+        if not isinstance(d, dict):
+            raise InputError(f"{path}: camera {i} is not a JSON object (needs K, R, t, width, height)")
+        c = Camera.from_dict(d, f"{path} (camera {i})")
+        if not (np.isfinite(c.K).all() and np.isfinite(c.R).all() and np.isfinite(c.t).all()):
+            raise InputError(f"{path}: camera {i} has NaN or infinite values")
+        if c.K[0, 0] <= 0 or c.K[1, 1] <= 0:
+            raise InputError(f"{path}: camera {i} has a non-positive focal length")
+        if not np.allclose(c.R @ c.R.T, np.eye(3), atol=1e-4) or np.linalg.det(c.R) < 0:
+            raise InputError(f"{path}: camera {i}: R is not a rotation matrix")
+        cams.append(c)
+    w0, h0 = cams[0].width, cams[0].height
+    height = max(1, int(round(width * h0 / w0)))
+    names = [c.name for c in cams]
+    keep_names = all(_safe_name(n) for n in names) and len(set(names)) == len(names)
+    out = []
+    for i, c in enumerate(cams):
+        if abs(c.K[0, 0] - c.K[1, 1]) > 1e-6 * c.K[0, 0]:
+            raise InputError(f"{path}: camera {i} ('{names[i]}') has non-square pixels (fx != fy), which is not supported")
+        if (c.width, c.height) != (width, height):
+            c = c.resized(width, height)
+            # Rounding the height to whole pixels leaves fx and fy a hair apart; the renderer
+            # (horizontal FOV, square pixels) renders fy = fx, so the JSON says so too.
+            if abs(c.K[1, 1] / c.K[0, 0] - 1) > 1.0 / min(width, height):
+                raise InputError(
+                    f"{path}: camera {i} ('{names[i]}') is {cams[i].width}x{cams[i].height}, another aspect ratio "
+                    f"than the first camera's {w0}x{h0}; give cameras of one aspect ratio"
+                )
+            c.K[1, 1] = c.K[0, 0]
+        c.name = c.name if keep_names else f"view_{i:03d}"
+        out.append(c)
+    return out

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from diffav.io.atomic import atomic_path, write_json
-from diffav.io.images import linear_to_srgb, to_uint8, write_exr, write_png
+from diffav.io.images import linear_to_srgb, to_uint8, write_exr
 from diffav.render.camera import Camera
 from diffav.render.passes import RGBPass, SurfacePasses
 
@@ -202,7 +202,7 @@ def write_animation(path: Path, frames: list[np.ndarray], fps: int = 12) -> Path
     if suffix == ".mp4":
         from diffav.errors import require
 
-        require("imageio_ffmpeg", "video", "MP4 output")
+        require("imageio_ffmpeg", "video", "MP4 output", "imageio-ffmpeg")
         import imageio.v2 as iio2
 
         # libx264 with yuv420p needs even sizes: pad by repeating the last row/column.

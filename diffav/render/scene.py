@@ -146,7 +146,13 @@ def _mesh_to_mitsuba(mesh: RenderMesh, mi):
         reflectance = {"type": "mesh_attribute", "name": "vertex_color"}
     else:
         reflectance = {"type": "rgb", "value": list(map(float, mesh.albedo))}
-    m.set_bsdf(mi.load_dict({"type": "diffuse", "id": f"{mesh.name}_bsdf", "reflectance": reflectance}))
+    # Two-sided: open meshes (garments, scans with holes, flipped winding) must not render black
+    # from behind. The nested BSDF keeps the parameter path "<mesh>.bsdf.brdf_0.reflectance".
+    m.set_bsdf(
+        mi.load_dict(
+            {"type": "twosided", "id": f"{mesh.name}_bsdf", "brdf_0": {"type": "diffuse", "reflectance": reflectance}}
+        )
+    )
     return m
 
 
