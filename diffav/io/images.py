@@ -71,20 +71,33 @@ def read_label_map(path: str | Path) -> np.ndarray:
     return np.ascontiguousarray(arr, dtype=np.int32)
 
 
-def write_png(path: str | Path, image: np.ndarray) -> Path:
-    """Write (H, W), (H, W, 3) or (H, W, 4) uint8 (or [0, 1] float, stored as is) to PNG."""
-    from PIL import Image
+def write_png(path: str | Path, image: np.ndarray, level: int = 3) -> Path:
+    """Write (H, W), (H, W, 3) or (H, W, 4) uint8 (or [0, 1] float, stored as is) to PNG.
+
+    ``level`` is zlib's compression level; OpenCV's encoder is used because it is faster than
+    PIL's and releases the GIL, so writer threads overlap with rendering.
+    """
+    import cv2
 
     arr = image if image.dtype == np.uint8 else to_uint8(image)
     if arr.ndim == 3 and arr.shape[2] == 1:
         arr = arr[..., 0]
+    if arr.ndim == 3:
+        arr = arr[..., [2, 1, 0, 3][: arr.shape[2]]]  # OpenCV wants BGR(A)
     with atomic_path(path) as tmp:
-        Image.fromarray(arr).save(tmp, format="PNG")
+        ok = cv2.imwrite(str(tmp), np.ascontiguousarray(arr), [cv2.IMWRITE_PNG_COMPRESSION, int(level)])
+        if not ok:
+            raise OSError(f"{path}: could not write PNG")
     return Path(path)
 
 
-def write_exr(path: str | Path, channels: dict[str, np.ndarray], half: bool = False) -> Path:
-    """Write named (H, W) float channels to one multichannel EXR (ZIP compressed)."""
+EXR_COMPRESSION = ("zip", "rle", "piz", "none")
+
+
+def write_exr(path: str | Path, channels: dict[str, np.ndarray], half: bool = False, compression: str = "zip") -> Path:
+    """Write named (H, W) float channels to one multichannel EXR (lossless compression:
+    ``zip`` is smallest; ``rle`` about twice as fast, and as small for renders with a plain
+    background)."""
     import OpenEXR
 
     if not channels:
@@ -94,7 +107,10 @@ def write_exr(path: str | Path, channels: dict[str, np.ndarray], half: bool = Fa
     shapes = {c.shape for c in data.values()}
     if len(shapes) != 1 or len(next(iter(shapes))) != 2:
         raise ValueError(f"write_exr: channels must share one (H, W) shape, got {shapes}")
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    if compression not in EXR_COMPRESSION:
+        raise ValueError(f"write_exr: compression must be one of {EXR_COMPRESSION}, got {compression!r}")
+    comp = {"zip": OpenEXR.ZIP_COMPRESSION, "rle": OpenEXR.RLE_COMPRESSION, "piz": OpenEXR.PIZ_COMPRESSION, "none": OpenEXR.NO_COMPRESSION}
+    header = {"compression": comp[compression], "type": OpenEXR.scanlineimage}
     with atomic_path(path) as tmp:
         with OpenEXR.File(header, data) as f:
             f.write(str(tmp))

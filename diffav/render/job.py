@@ -259,29 +259,47 @@ def run_render(cfg: RenderJobConfig) -> dict:
     names: list[str] = []
     from tqdm import tqdm
 
-    for i, cam in enumerate(tqdm(cams, desc="render", unit="view", disable=not cfg.progress)):
-        if cfg.resume and view_done(out_dir, cam, passes):
-            try:
-                img = as_rgb8(read_image(preview_path(out_dir, cam.name, key)))
-            except InputError:
-                img = None  # an unreadable preview: render the view again
-            if img is not None and img.shape[:2] == (cam.height, cam.width):
-                skipped += 1
-                frames.append(img)
-                names.append(cam.name)
-                continue
-        t0 = time.perf_counter()
-        rs.set_camera(cam)
-        seed = (cfg.seed * 100003 + i) & 0xFFFFFFFF
-        rgb = render_rgb(rs, seed=seed) if want_rgb else None
-        surf = render_surface(rs) if want_surf else None
-        t1 = time.perf_counter()
-        prev = write_view(out_dir, cam, rgb, surf, passes)
-        t_io += time.perf_counter() - t1
-        t_render += t1 - t0
-        rendered += 1
-        frames.append(as_rgb8(prev[key]))
-        names.append(cam.name)
+    # Files of view i are written on a worker thread while view i + 1 renders: Dr.Jit releases
+    # the GIL while its kernels run, and EXR/PNG compression is most of diffav's own overhead.
+    from concurrent.futures import ThreadPoolExecutor
+
+    pending = None  # (future, frame index) of the view being written
+
+    def collect():
+        nonlocal t_io
+        if pending is None:
+            return
+        fut, idx = pending
+        tw = time.perf_counter()
+        prev = fut.result()  # re-raises a write error (e.g. disk full) here
+        t_io += time.perf_counter() - tw
+        frames[idx] = as_rgb8(prev[key])
+
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="diffav-writer") as writer:
+        for i, cam in enumerate(tqdm(cams, desc="render", unit="view", disable=not cfg.progress)):
+            if cfg.resume and view_done(out_dir, cam, passes):
+                try:
+                    img = as_rgb8(read_image(preview_path(out_dir, cam.name, key)))
+                except InputError:
+                    img = None  # an unreadable preview: render the view again
+                if img is not None and img.shape[:2] == (cam.height, cam.width):
+                    skipped += 1
+                    frames.append(img)
+                    names.append(cam.name)
+                    continue
+            t0 = time.perf_counter()
+            rs.set_camera(cam)
+            seed = (cfg.seed * 100003 + i) & 0xFFFFFFFF
+            rgb = render_rgb(rs, seed=seed) if want_rgb else None
+            surf = render_surface(rs) if want_surf else None
+            t_render += time.perf_counter() - t0
+            collect()
+            pending = (writer.submit(write_view, out_dir, cam, rgb, surf, passes), len(frames))
+            frames.append(None)
+            names.append(cam.name)
+            rendered += 1
+        collect()
+        pending = None
 
     t2 = time.perf_counter()
     outputs = {"views": str(out_dir / "views"), "cameras": str(out_dir / "cameras")}

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from diffav.io.atomic import atomic_path, write_json
-from diffav.io.images import linear_to_srgb, to_uint8, write_exr
+from diffav.io.images import linear_to_srgb, to_uint8, write_exr, write_png
 from diffav.render.camera import Camera
 from diffav.render.passes import RGBPass, SurfacePasses
 
@@ -113,20 +113,17 @@ def as_rgb8(img: np.ndarray) -> np.ndarray:
 
 
 def write_view(
-    out_dir: Path, cam: Camera, rgb: RGBPass | None, surf: SurfacePasses | None, passes: tuple[str, ...], png_level: int = 1
+    out_dir: Path, cam: Camera, rgb: RGBPass | None, surf: SurfacePasses | None, passes: tuple[str, ...], png_level: int = 3
 ) -> dict[str, np.ndarray]:
     """Write one view's EXR, previews and camera. The camera JSON is written last: it marks the
     view as complete for resumed runs (it also records the passes). Returns the previews."""
     p = view_paths(out_dir, cam.name)
     (out_dir / "views").mkdir(parents=True, exist_ok=True)
     (out_dir / "cameras").mkdir(parents=True, exist_ok=True)
-    write_exr(p["exr"], exr_channels(rgb, surf, passes))
+    write_exr(p["exr"], exr_channels(rgb, surf, passes), compression="rle")
     prev = previews(rgb, surf, passes)
-    from PIL import Image
-
     for pname, img in prev.items():
-        with atomic_path(preview_path(out_dir, cam.name, pname)) as tmp:
-            Image.fromarray(img).save(tmp, format="PNG", compress_level=png_level)
+        write_png(preview_path(out_dir, cam.name, pname), img, level=png_level)
     write_json(p["camera"], {**cam.to_dict(), "passes": list(passes)})
     return prev
 
