@@ -136,23 +136,34 @@ def main():
         tgt, ok = ("< 0.5 s", "yes" if t < 0.5 else "no") if integ == "direct_projective" and mode == "rgb" else ("", "")
         row("differentiable fwd+bwd (body incl.)", f"256² 2 spp {integ} {mode}, guiding={guiding}", t, "s", tgt, ok)
 
-    # Turntable job: diffav's own overhead (set-up, conversions, file writing) vs render time.
+    # Turntable job: diffav's own overhead (set-up, conversions, file writing) against the time
+    # the same views take to render alone, in the same process (so JIT kernels are warm for both).
+    from diffav.render.camera import RigConfig, turntable_rig
     from diffav.render.job import RenderJobConfig, run_render
 
     views = 8 if args.quick else 36
+    rs, meshes = body_scene(512, 64)
+    lo, hi = meshes[0].vertices.min(0), meshes[0].vertices.max(0)
+    # The job's own framing of the default body (diffav/render/job.py).
+    height = float(max(hi[1] - lo[1], 0.6 * np.linalg.norm(hi - lo)))
+    cams = turntable_rig(views, 512, 512, RigConfig(target=tuple(((lo + hi) / 2).tolist()), subject_height=height, elevation=np.radians(5.0)))
+    t0 = time.perf_counter()
+    for i, cam in enumerate(cams):
+        rs.set_camera(cam)
+        render_rgb(rs, seed=i)
+        render_surface(rs)
+    render_only = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:
         cfg = RenderJobConfig(out=tmp, views=views, res=512, spp=64, rig="turntable", progress=False, animation="gif")
         t0 = time.perf_counter()
         s = run_render(cfg)
         wall = time.perf_counter() - t0
     sec = s["seconds"]
-    overhead = wall - sec["render"]
-    # Body loading and procedural texture painting happen once per job; report them apart.
-    row("turntable job", f"{views} views 512² 64 spp, passes {cfg.passes}", f"{wall:.2f} s wall, {sec['render']:.2f} s rendering", "")
-    ratio = (sec["io"] + (wall - sec["total"])) / sec["render"]
-    row("turntable overhead: I/O+conversions / render", f"{views} views 512² 64 spp", f"{100 * ratio:.1f} %", "", "< 10 %", "yes" if ratio < 0.1 else "no")
-    ratio_all = overhead / sec["render"]
-    row("turntable overhead incl. set-up / render", f"{views} views (set-up {sec['setup']:.2f} s)", f"{100 * ratio_all:.1f} %", "", "< 10 %", "yes" if ratio_all < 0.1 else "no")
+    row("turntable job", f"{views} views 512² 64 spp, passes {cfg.passes}", f"{wall:.2f} s wall; render alone {render_only:.2f} s", "")
+    ratio = (wall - render_only) / render_only
+    row("turntable overhead / render", f"{views} views (job set-up {sec['setup']:.2f} s, incl. body + texture)", f"{100 * ratio:.1f} %", "", "< 10 %", "yes" if ratio < 0.1 else "no")
+    ratio_noset = (wall - sec["setup"] - render_only) / render_only
+    row("turntable overhead / render, excl. set-up", f"{views} views: writing, previews, GIF, sheet", f"{100 * ratio_noset:.1f} %", "")
 
     stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
     out = Path(args.out)

@@ -116,6 +116,49 @@ def _light_to_world(light: LightSpec, cam_to_world: np.ndarray | None) -> np.nda
     return M
 
 
+LIGHTS_ID = "studio_lights"
+
+
+def _lights_geometry(lights: list[LightSpec], cam_to_world: np.ndarray | None):
+    """Quads of all lights: vertices (4L, 3), faces (2L, 3) facing each light's target, and
+    per-face radiance (2L, 3)."""
+    corners = np.array([[-1, -1, 0, 1], [1, -1, 0, 1], [1, 1, 0, 1], [-1, 1, 0, 1]], np.float64)
+    verts, faces, rad = [], [], []
+    for i, light in enumerate(lights):
+        M = _light_to_world(light, cam_to_world)
+        verts.append((corners @ M.T)[:, :3])
+        b = 4 * i
+        # Counter-clockwise seen from +Z (local normal), so the lit side faces the target.
+        faces += [[b, b + 1, b + 2], [b, b + 2, b + 3]]
+        rad += [light.radiance, light.radiance]
+    return (
+        np.concatenate(verts).astype(np.float32),
+        np.asarray(faces, np.uint32),
+        np.asarray(rad, np.float32),
+    )
+
+
+def _lights_mesh(lights: list[LightSpec], cam_to_world: np.ndarray | None, mi):
+    verts, faces, _ = _lights_geometry(lights, cam_to_world)
+    n = len(lights)
+    # Per-light radiance through a 1 x L bitmap: each quad's uv sits on its own texel. (A mesh
+    # attribute is not evaluated when the emitter is sampled, so it would light nothing.)
+    radiance = np.asarray([lt.radiance for lt in lights], np.float32).reshape(1, n, 3)
+    uv = np.repeat(np.stack([(np.arange(n) + 0.5) / n, np.full(n, 0.5)], 1), 4, axis=0).astype(np.float32)
+    tex = {"type": "bitmap", "bitmap": mi.Bitmap(radiance), "raw": True, "filter_type": "nearest"}
+    # A mesh's emitter can only be given at construction, through its Properties.
+    props = mi.Properties()
+    props["emitter"] = mi.load_dict({"type": "area", "radiance": tex})
+    props["bsdf"] = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}})
+    m = mi.Mesh(LIGHTS_ID, len(verts), len(faces), props, False, True)
+    params = mi.traverse(m)
+    params["vertex_positions"] = mi.Float(verts.ravel())
+    params["faces"] = mi.UInt32(faces.ravel())
+    params["vertex_texcoords"] = mi.Float(uv.ravel())
+    params.update()
+    return m
+
+
 def _mesh_to_mitsuba(mesh: RenderMesh, mi):
     m = mi.Mesh(
         mesh.name,
@@ -159,16 +202,13 @@ def _mesh_to_mitsuba(mesh: RenderMesh, mi):
 def auto_sampler(spp: int) -> str:
     """The lowest-noise Mitsuba sampler that renders exactly ``spp`` samples.
 
-    multijitter and ldsampler were equally good on our scenes (``eval/bench_render.py``), but
-    multijitter rounds the count up to a product of two near-equal integers and ldsampler to a
-    power of two; the independent sampler takes any count but needs about 4x the samples.
+    multijitter, ldsampler and stratified were about equally good on our scenes
+    (``eval/bench_render.py``), but they round other counts up (multijitter and stratified to a
+    square, ldsampler to a square power of two); the independent sampler takes any count but
+    needs about 4x the samples for the same noise.
     """
     root = int(round(spp**0.5))
-    if root * root == spp:
-        return "multijitter"
-    if spp & (spp - 1) == 0:
-        return "ldsampler"
-    return "independent"
+    return "multijitter" if root * root == spp else "independent"
 
 
 @dataclass
@@ -223,33 +263,37 @@ class RenderScene:
         self.preset = preset or load_preset("studio")
         self.settings = settings or RenderSettings()
         self.width, self.height = camera.width, camera.height
-        self.camera = camera
-        c2w = camera.cam_to_world if self.preset.follow_camera else None
-        scene: dict = {
-            "type": "scene",
-            "integrator": integrator
-            or {"type": "path", "max_depth": int(self.settings.max_depth), "hide_emitters": True},
-            "sensor": self._sensor_dict(camera),
+        self._integrator = integrator or {
+            "type": "path",
+            "max_depth": int(self.settings.max_depth),
+            "hide_emitters": True,
         }
+        names = [m.name for m in self.meshes]
+        if len(set(names)) != len(names) or LIGHTS_ID in names:
+            raise InputError(f"mesh names must be unique and not '{LIGHTS_ID}', got {names}")
+        self.shape_names = names
+        self._background_cache: dict = {}
+        self._build(camera)
+
+    def _build(self, camera: Camera) -> None:
+        mi = self.mi
+        self.camera = camera
+        scene: dict = {"type": "scene", "integrator": dict(self._integrator), "sensor": self._sensor_dict(camera)}
         amb = self.preset.ambient
         if (np.asarray(amb) > 0).any():
             scene["ambient"] = {"type": "constant", "radiance": {"type": "rgb", "value": np.broadcast_to(amb, 3).tolist()}}
-        for light in self.preset.lights:
-            scene[f"light_{light.name}"] = {
-                "type": "rectangle",
-                "to_world": mi.ScalarTransform4f(_light_to_world(light, c2w).tolist()),
-                "emitter": {"type": "area", "radiance": {"type": "rgb", "value": list(light.radiance)}},
-            }
-        self.shape_names = []
+        if self.preset.lights:
+            # All area lights are one mesh: Mitsuba orders separate emitter shapes differently
+            # from load to load, which changes which light each sample picks, so the same seed
+            # gave different noise. One mesh also moves with the camera through a vertex buffer.
+            c2w = camera.cam_to_world if self.preset.follow_camera else None
+            scene[LIGHTS_ID] = _lights_mesh(self.preset.lights, c2w, mi)
         for mesh in self.meshes:
-            if mesh.name in scene:
-                raise InputError(f"two meshes are named '{mesh.name}'")
             scene[mesh.name] = _mesh_to_mitsuba(mesh, mi)
-            self.shape_names.append(mesh.name)
-        self.scene = mi.load_dict(scene)
+        self.scene = mi.load_dict(scene, parallel=False)
         self.params = mi.traverse(self.scene)
-        self._background_cache: dict = {}
-        self.set_camera(camera)  # makes the camera and light transforms opaque from the start
+        self.params["sensor.to_world"] = self._opaque_transform(camera.cam_to_world @ CV_TO_MI)
+        self.params.update()
 
     def _sensor_dict(self, cam: Camera) -> dict:
         mi = self.mi
@@ -291,17 +335,13 @@ class RenderScene:
         mi = self.mi
         p = self.params
         if abs(cam.fov_x_deg - self.camera.fov_x_deg) > 1e-9 or not np.allclose(cam.K[:2, 2], self.camera.K[:2, 2]):
-            # FOV and principal point are not traversable; rebuild the sensor (rare in rigs).
-            self.scene = mi.load_dict({"type": "scene", **self._scene_dict_with_sensor(cam)})
-            self.params = mi.traverse(self.scene)
-            self.camera = cam
+            # FOV and principal point are not traversable: rebuild (rare within a rig).
+            self._build(cam)
             return
         p["sensor.to_world"] = self._opaque_transform(cam.cam_to_world @ CV_TO_MI)
-        if self.preset.follow_camera:
-            for light in self.preset.lights:
-                key = f"light_{light.name}.to_world"
-                if key in p:
-                    p[key] = self._opaque_transform(_light_to_world(light, cam.cam_to_world))
+        if self.preset.follow_camera and self.preset.lights:
+            verts, _, _ = _lights_geometry(self.preset.lights, cam.cam_to_world)
+            p[f"{LIGHTS_ID}.vertex_positions"] = mi.Float(verts.ravel())
         p.update()
         self.camera = cam
 
@@ -313,27 +353,6 @@ class RenderScene:
         T = self.mi.Transform4f(self.mi.Matrix4f(np.asarray(M, np.float64).tolist()))
         dr.make_opaque(T)
         return T
-
-    def _scene_dict_with_sensor(self, cam: Camera) -> dict:
-        # Rebuilding from the existing plugin objects keeps meshes and textures as they are.
-        objs = {"integrator": self.scene.integrator(), "sensor": self._sensor_dict(cam)}
-        for i, em in enumerate(self.scene.emitters()):
-            if em.shape() is None:
-                objs[f"emitter_{i}"] = em
-        for shape in self.scene.shapes():
-            sid = shape.id()
-            if sid.startswith("light_"):
-                for light in self.preset.lights:
-                    if sid == f"light_{light.name}":
-                        c2w = cam.cam_to_world if self.preset.follow_camera else None
-                        objs[sid] = {
-                            "type": "rectangle",
-                            "to_world": self.mi.ScalarTransform4f(_light_to_world(light, c2w).tolist()),
-                            "emitter": {"type": "area", "radiance": {"type": "rgb", "value": list(light.radiance)}},
-                        }
-            else:
-                objs[sid] = shape
-        return objs
 
     def set_vertices(self, name: str, vertices: np.ndarray) -> None:
         """Replace a mesh's (V, 3) vertex positions, metres."""
