@@ -116,49 +116,6 @@ def _light_to_world(light: LightSpec, cam_to_world: np.ndarray | None) -> np.nda
     return M
 
 
-LIGHTS_ID = "studio_lights"
-
-
-def _lights_geometry(lights: list[LightSpec], cam_to_world: np.ndarray | None):
-    """Quads of all lights: vertices (4L, 3), faces (2L, 3) facing each light's target, and
-    per-face radiance (2L, 3)."""
-    corners = np.array([[-1, -1, 0, 1], [1, -1, 0, 1], [1, 1, 0, 1], [-1, 1, 0, 1]], np.float64)
-    verts, faces, rad = [], [], []
-    for i, light in enumerate(lights):
-        M = _light_to_world(light, cam_to_world)
-        verts.append((corners @ M.T)[:, :3])
-        b = 4 * i
-        # Counter-clockwise seen from +Z (local normal), so the lit side faces the target.
-        faces += [[b, b + 1, b + 2], [b, b + 2, b + 3]]
-        rad += [light.radiance, light.radiance]
-    return (
-        np.concatenate(verts).astype(np.float32),
-        np.asarray(faces, np.uint32),
-        np.asarray(rad, np.float32),
-    )
-
-
-def _lights_mesh(lights: list[LightSpec], cam_to_world: np.ndarray | None, mi):
-    verts, faces, _ = _lights_geometry(lights, cam_to_world)
-    n = len(lights)
-    # Per-light radiance through a 1 x L bitmap: each quad's uv sits on its own texel. (A mesh
-    # attribute is not evaluated when the emitter is sampled, so it would light nothing.)
-    radiance = np.asarray([lt.radiance for lt in lights], np.float32).reshape(1, n, 3)
-    uv = np.repeat(np.stack([(np.arange(n) + 0.5) / n, np.full(n, 0.5)], 1), 4, axis=0).astype(np.float32)
-    tex = {"type": "bitmap", "bitmap": mi.Bitmap(radiance), "raw": True, "filter_type": "nearest"}
-    # A mesh's emitter can only be given at construction, through its Properties.
-    props = mi.Properties()
-    props["emitter"] = mi.load_dict({"type": "area", "radiance": tex})
-    props["bsdf"] = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}})
-    m = mi.Mesh(LIGHTS_ID, len(verts), len(faces), props, False, True)
-    params = mi.traverse(m)
-    params["vertex_positions"] = mi.Float(verts.ravel())
-    params["faces"] = mi.UInt32(faces.ravel())
-    params["vertex_texcoords"] = mi.Float(uv.ravel())
-    params.update()
-    return m
-
-
 def _mesh_to_mitsuba(mesh: RenderMesh, mi):
     m = mi.Mesh(
         mesh.name,
@@ -269,8 +226,8 @@ class RenderScene:
             "hide_emitters": True,
         }
         names = [m.name for m in self.meshes]
-        if len(set(names)) != len(names) or LIGHTS_ID in names:
-            raise InputError(f"mesh names must be unique and not '{LIGHTS_ID}', got {names}")
+        if len(set(names)) != len(names) or any(n.startswith("light_") for n in names):
+            raise InputError(f"mesh names must be unique and not start with 'light_', got {names}")
         self.shape_names = names
         self._background_cache: dict = {}
         self._build(camera)
@@ -282,18 +239,25 @@ class RenderScene:
         amb = self.preset.ambient
         if (np.asarray(amb) > 0).any():
             scene["ambient"] = {"type": "constant", "radiance": {"type": "rgb", "value": np.broadcast_to(amb, 3).tolist()}}
-        if self.preset.lights:
-            # All area lights are one mesh: Mitsuba orders separate emitter shapes differently
-            # from load to load, which changes which light each sample picks, so the same seed
-            # gave different noise. One mesh also moves with the camera through a vertex buffer.
-            c2w = camera.cam_to_world if self.preset.follow_camera else None
-            scene[LIGHTS_ID] = _lights_mesh(self.preset.lights, c2w, mi)
+        # Every shape is instantiated here, one by one: Mitsuba keeps instantiated objects in
+        # dict order, but orders shapes it builds from nested dicts differently from load to
+        # load, and the emitter order decides which light a sample picks, so the same seed gave
+        # different noise.
+        c2w = camera.cam_to_world if self.preset.follow_camera else None
+        for light in self.preset.lights:
+            scene[f"light_{light.name}"] = mi.load_dict(
+                {
+                    "type": "rectangle",
+                    "id": f"light_{light.name}",
+                    "to_world": mi.ScalarTransform4f(_light_to_world(light, c2w).tolist()),
+                    "emitter": {"type": "area", "radiance": {"type": "rgb", "value": list(light.radiance)}},
+                }
+            )
         for mesh in self.meshes:
             scene[mesh.name] = _mesh_to_mitsuba(mesh, mi)
         self.scene = mi.load_dict(scene, parallel=False)
         self.params = mi.traverse(self.scene)
-        self.params["sensor.to_world"] = self._opaque_transform(camera.cam_to_world @ CV_TO_MI)
-        self.params.update()
+        self.set_camera(camera, _rebuild=False)  # camera and light transforms become opaque
 
     def _sensor_dict(self, cam: Camera) -> dict:
         mi = self.mi
@@ -326,22 +290,21 @@ class RenderScene:
     def sensor(self):
         return self.scene.sensors()[0]
 
-    def set_camera(self, cam: Camera) -> None:
+    def set_camera(self, cam: Camera, _rebuild: bool = True) -> None:
         """Move the camera (and the lights that follow it). The film size must not change."""
         if (cam.width, cam.height) != (self.width, self.height):
             raise InputError(
                 f"camera '{cam.name}' is {cam.width}x{cam.height} but the scene was built for {self.width}x{self.height}"
             )
-        mi = self.mi
         p = self.params
-        if abs(cam.fov_x_deg - self.camera.fov_x_deg) > 1e-9 or not np.allclose(cam.K[:2, 2], self.camera.K[:2, 2]):
+        if _rebuild and (abs(cam.fov_x_deg - self.camera.fov_x_deg) > 1e-9 or not np.allclose(cam.K[:2, 2], self.camera.K[:2, 2])):
             # FOV and principal point are not traversable: rebuild (rare within a rig).
             self._build(cam)
             return
         p["sensor.to_world"] = self._opaque_transform(cam.cam_to_world @ CV_TO_MI)
-        if self.preset.follow_camera and self.preset.lights:
-            verts, _, _ = _lights_geometry(self.preset.lights, cam.cam_to_world)
-            p[f"{LIGHTS_ID}.vertex_positions"] = mi.Float(verts.ravel())
+        if self.preset.follow_camera:
+            for light in self.preset.lights:
+                p[f"light_{light.name}.to_world"] = self._opaque_transform(_light_to_world(light, cam.cam_to_world))
         p.update()
         self.camera = cam
 
