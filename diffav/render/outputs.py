@@ -3,6 +3,7 @@ turntable animations. Everything is written atomically (temporary file, then ren
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ from diffav.render.camera import Camera
 from diffav.render.passes import RGBPass, SurfacePasses
 
 
+@functools.lru_cache(maxsize=4)
 def label_palette(n: int = 256) -> np.ndarray:
     """(n, 3) uint8 fixed, distinct colours; label 0 is black."""
     rng = np.random.default_rng(7)
@@ -24,6 +26,7 @@ def label_palette(n: int = 256) -> np.ndarray:
         k = np.array([5.0, 3.0, 1.0])
         rgb = v - v * s * np.clip(np.minimum(np.mod(k + h * 6, 6), 4 - np.mod(k + h * 6, 6)), 0, 1)
         pal[i] = to_uint8(rgb)
+    pal.setflags(write=False)  # shared through the cache
     return pal
 
 
