@@ -230,6 +230,7 @@ class RenderScene:
             raise InputError(f"mesh names must be unique and not start with 'light_', got {names}")
         self.shape_names = names
         self._background_cache: dict = {}
+        self.background()  # a bad background image path fails now, not after the first render
         self._build(camera)
 
     def _build(self, camera: Camera) -> None:
