@@ -125,6 +125,33 @@ COMMANDS = {
 }
 
 
+# Two-word commands, each a module with its own ``main(argv)``; imported only when used.
+NESTED = {
+    "synth": {"scans": "diffav.cli.synth_cmd"},
+    "dataset": {"build": "diffav.cli.dataset_cmd"},
+}
+DESCRIPTION = (
+    "diffav: 360-degree textured avatars in a body model's UV space, rendered with Mitsuba 3. "
+    "More commands: 'diffav synth scans --help' (synthetic clothed subjects with exact ground "
+    "truth) and 'diffav dataset build --help' (training views and partial UV maps)."
+)
+
+
+def _nested(argv: list[str]) -> int:
+    import importlib
+
+    group, rest = argv[0], argv[1:]
+    choices = NESTED[group]
+    if not rest or rest[0] not in choices:
+        if rest and rest[0] in ("-h", "--help"):
+            print(f"usage: diffav {group} {{{','.join(choices)}}} [OPTIONS]   (diffav {group} {next(iter(choices))} --help)")
+            return 0
+        got = f"'{rest[0]}'" if rest else "nothing"
+        print(f"diffav: error: 'diffav {group}' needs one of: {', '.join(choices)} (got {got})", file=sys.stderr)
+        return 2
+    return importlib.import_module(choices[rest[0]]).main(rest[1:])
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``diffav`` command. Errors the user can fix print one line, exit 2."""
     level = os.environ.get("DIFFAV_LOG", "WARNING").upper()
@@ -132,11 +159,13 @@ def main(argv: list[str] | None = None) -> int:
         level = "WARNING"  # a typo in DIFFAV_LOG must not turn into a traceback
     logging.basicConfig(level=level, format="diffav: %(message)s")
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in NESTED:
+        return _nested(argv)
     if argv and argv[0] == "render":
         argv = ["render", *_mesh_option_to_positional(argv[1:])]
     subcommands = [Annotated[cls, tyro.conf.subcommand(name, description=cls.__doc__)] for name, (_, cls) in COMMANDS.items()]
     try:
-        cfg = tyro.cli(Union[tuple(subcommands)], args=argv, prog="diffav")  # type: ignore[arg-type]
+        cfg = tyro.cli(Union[tuple(subcommands)], args=argv, prog="diffav", description=DESCRIPTION)  # type: ignore[arg-type]
     except SystemExit as exc:
         code = exc.code
         return code if isinstance(code, int) else (0 if code is None else 2)
