@@ -1,0 +1,122 @@
+"""``diffav synth scans``: procedural clothed scans with exact ground truth (issue 3).
+
+The lead wires :class:`SynthScansConfig` into ``diffav.cli.main`` (subcommand ``synth``);
+:func:`main` runs it on its own for tests and scripts.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+
+from diffav.errors import InputError
+
+
+@dataclass
+class SynthScansConfig:
+    """Generate synthetic clothed scans: one folder per subject with the textured scan and its ground truth (texture, segmentation, displacement, registration). A rerun resumes.
+
+    Attributes:
+        n: number of subjects.
+        seed: dataset seed; subject i depends on (seed, i) alone.
+        out: output folder (subjects go to OUT/subject_{i:05d}/).
+        start: index of the first subject (shards of one dataset: same seed, disjoint ranges).
+        uv_res: size of the ground-truth UV maps (gt_texture, gt_segmentation, gt_displacement).
+        texture_res: size of the scan's texture (scan.png).
+        preset: distribution preset: default, or hard (more hard poses, looser clothes).
+        resume: skip subjects already written with the same settings.
+        progress: show a progress bar.
+        preview: write preview.png (front and back render, texture, segmentation) per subject.
+    """
+
+    n: int = 10
+    seed: int = 0
+    out: str = "out/synth"
+    start: int = 0
+    uv_res: int = 512
+    texture_res: int = 1024
+    preset: str = "default"
+    resume: bool = True
+    progress: bool = True
+    preview: bool = True
+
+
+def _validate(cfg: SynthScansConfig) -> None:
+    from diffav.data.synth.config import PRESETS
+    from diffav.io.atomic import check_writable_dir
+
+    if cfg.n < 0:
+        raise InputError(f"--n must be >= 0, got {cfg.n}")
+    if cfg.start < 0:
+        raise InputError(f"--start must be >= 0, got {cfg.start}")
+    if cfg.start + cfg.n > 100000:
+        raise InputError(f"subject indices go up to 99999 (subject_{{i:05d}}), got start {cfg.start} + n {cfg.n}")
+    for name in ("uv_res", "texture_res"):
+        res = getattr(cfg, name)
+        if not 16 <= res <= 8192:
+            raise InputError(f"--{name.replace('_', '-')} must be in [16, 8192], got {res}")
+    if cfg.preset not in PRESETS:
+        raise InputError(f"unknown --preset {cfg.preset!r}; choose one of {', '.join(PRESETS)}")
+    check_writable_dir(cfg.out)
+
+
+def run_synth_scans(cfg: SynthScansConfig) -> dict:
+    """Generate the subjects; returns the summary of
+    :func:`diffav.data.synth.generate.generate_scans` (generated, skipped, failed, seconds).
+
+    Raises:
+        InputError: a bad option or an unwritable output folder (nothing is written then).
+    """
+    from diffav.data.synth.generate import generate_scans
+
+    _validate(cfg)
+    return generate_scans(
+        cfg.out,
+        cfg.n,
+        seed=cfg.seed,
+        start=cfg.start,
+        uv_res=cfg.uv_res,
+        texture_res=cfg.texture_res,
+        preset=cfg.preset,
+        resume=cfg.resume,
+        progress=cfg.progress,
+        preview=cfg.preview,
+    )
+
+
+def format_summary(summary: dict) -> str:
+    per = summary.get("seconds_per_subject")
+    line = (
+        f"synth: {summary['generated']} generated, {summary['skipped']} skipped, {len(summary['failed'])} failed "
+        f"of {summary['requested']} in {summary['seconds']:.1f} s"
+        + (f" ({per:.1f} s per subject)" if per else "")
+        + f" -> {summary['out']}"
+    )
+    if summary["failed"]:
+        line += "\nfailed: " + ", ".join(summary["failed"])
+    return line
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m diffav.cli.synth_cmd [--n N --seed S --out DIR ...]``: exit 0 when every
+    subject was written, 1 when some failed, 2 on bad options."""
+    import tyro
+
+    from diffav.errors import DiffavError
+
+    try:
+        cfg = tyro.cli(SynthScansConfig, args=list(sys.argv[1:] if argv is None else argv), prog="diffav synth scans")
+    except SystemExit as exc:
+        code = exc.code
+        return code if isinstance(code, int) else (0 if code is None else 2)
+    try:
+        summary = run_synth_scans(cfg)
+    except DiffavError as exc:
+        print(f"diffav: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    print(format_summary(summary))
+    return 1 if summary["failed"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,8 @@
+"""The completion dataset: partial UV maps of scans seen from random frontal views, with their
+ground truth. Build it with ``diffav dataset build`` (:func:`build_dataset`); read it with
+:class:`diffav.data.dataset.torch_dataset.CompletionDataset`."""
+
+from diffav.data.dataset.builder import build_dataset, format_summary
+from diffav.data.dataset.config import BuildConfig, RunOptions, parse_shard
+
+__all__ = ["BuildConfig", "RunOptions", "build_dataset", "format_summary", "parse_shard"]

@@ -1,0 +1,302 @@
+"""Build the completion dataset: per subject, render the frontal, orbit and segmentation views
+of its scan, take the partial UV maps of every frontal view, and write one sample line per
+frontal view. Output layout (all paths in sample lines are relative to OUT)::
+
+    OUT/manifest.jsonl                 one line per frontal sample, sorted by subject, view
+    OUT/build.json                     settings and the last run's summary (timings)
+    OUT/samples/<subject>.jsonl        a subject's lines; written last, it marks the subject done
+    OUT/contact/<subject>.png          contact sheet
+    OUT/subjects/<subject>/views.json  every camera of the subject, by kind
+    OUT/subjects/<subject>/gt/         texture.png, segmentation.png, displacement.exr, ...
+    OUT/subjects/<subject>/frontal/NNN/ rgb.png mask.png iuv.exr segmentation.png camera.json
+                                        partial_texture.png partial_segmentation.png visibility.png
+                                        [iuv_corrupt.exr]
+    OUT/subjects/<subject>/{orbit,seg}/NNN/ rgb.png mask.png iuv.exr segmentation.png camera.json
+
+A subject is one task (:func:`build_subject`) that any executor runs; it returns a
+:class:`SubjectResult` and never raises, so one bad scan doesn't stop a run.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import shutil
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from diffav.data.dataset import inputs
+from diffav.data.dataset.appearance import apply_appearance, background_image, neutral_appearance, random_appearance
+from diffav.data.dataset.config import BuildConfig, RunOptions
+from diffav.data.dataset.corrupt import IUV, corrupt_iuv
+from diffav.data.dataset.files import (
+    PARTIAL_FILES,
+    VIEW_FILES,
+    colorize,
+    copy_gt,
+    copy_metadata,
+    write_partial,
+    write_sheet,
+    write_view,
+)
+from diffav.data.dataset.manifest import samples_path, subject_done, write_subject_samples
+from diffav.data.dataset.partial import coverage, partial_maps, splat_mask, texel_index
+from diffav.data.dataset.views import ViewPlan, framing, stable_seed, view_plans
+from diffav.errors import DiffavError
+
+log = logging.getLogger(__name__)
+
+VIEW_EXR_PASSES = ("uv", "mask", "depth", "segmentation")
+# The segmentation pass looks labels up at the pixel centre's uv; the body part map (the I of
+# the IUV) is looked up the same way, at this resolution or uv_res when larger.
+PART_MAP_RES = 512
+
+
+@dataclass
+class BodyUV:
+    """The body's UV layout, shared by every subject (scans carry the body's texcoords).
+
+    Attributes:
+        parts: (P, P) int32 body part per texel (:data:`diffav.body.PART_NAMES`), gutters
+            filled with the nearest part; None when no body model is available (I is then 1).
+        layout: (R, R) bool texels of the layout at uv_res, or None (coverage counts all texels).
+    """
+
+    parts: np.ndarray | None
+    layout: np.ndarray | None
+
+
+def body_uv_info(uv_res: int) -> BodyUV:
+    """The default body's part map and layout mask. Falls back to none when Anny is missing."""
+    from diffav.errors import MissingDependencyError
+    from diffav.uv import dilate_map, part_map, rasterize_uv
+
+    try:
+        from diffav.body import default_body
+
+        body = default_body()
+    except (MissingDependencyError, ImportError) as exc:
+        log.warning("no body model (%s): the IUV's part channel is 1 and coverage counts every texel", exc)
+        return BodyUV(None, None)
+    uv, uvf = body.uv.cpu().numpy(), body.uv_faces.cpu().numpy()
+    raster = rasterize_uv(uv, uvf, max(PART_MAP_RES, uv_res))
+    parts = dilate_map(part_map(raster, body.face_part_labels().cpu().numpy()), raster.mask, 8).astype(np.int32)
+    return BodyUV(parts, np.array(rasterize_uv(uv, uvf, uv_res).mask))
+
+
+@dataclass
+class SubjectTask:
+    """One subject to build. Paths are absolute (they never reach the manifest)."""
+
+    subject: str
+    scans: str
+    out: str
+    cfg: BuildConfig
+    resume: bool = True
+
+
+@dataclass
+class SubjectResult:
+    """What became of a subject: ``done``, ``skipped`` (already built) or ``failed``."""
+
+    subject: str
+    status: str
+    samples: int = 0
+    message: str = ""
+    seconds: float = 0.0
+    coverage: list[float] = field(default_factory=list)
+
+
+def build_subject(task: SubjectTask, body_uv: BodyUV) -> SubjectResult:
+    """Build one subject; errors become a ``failed`` result whose message names the subject."""
+    t0 = time.perf_counter()
+    try:
+        return _build_subject(task, body_uv, t0)
+    except Exception as exc:  # noqa: BLE001 - one subject's failure must not stop the run
+        text = " ".join(str(exc).split()) or type(exc).__name__
+        if not isinstance(exc, (DiffavError, OSError)):
+            text = f"{type(exc).__name__}: {text}"
+        log.warning("subject %s failed: %s", task.subject, text)
+        return SubjectResult(task.subject, "failed", message=f"{task.subject}: {text}", seconds=time.perf_counter() - t0)
+
+
+def _build_subject(task: SubjectTask, body_uv: BodyUV, t0: float) -> SubjectResult:
+    from diffav.io.atomic import write_json
+    from diffav.io.mesh import bounds
+    from diffav.render.scene import RenderScene, RenderSettings, load_preset
+
+    cfg, subject = task.cfg, task.subject
+    folder, out = Path(task.scans) / subject, Path(task.out)
+    cfg_hash, in_hash = cfg.hash(), inputs.input_hash(folder)
+    if task.resume:
+        n = subject_done(out, subject, cfg_hash, in_hash)
+        if n is not None:
+            return SubjectResult(subject, "skipped", samples=n, seconds=time.perf_counter() - t0)
+    subj_dir = out / "subjects" / subject
+    # Whatever is there is from an unfinished or outdated build: start clean, so no stale file
+    # (or temporary file of a killed run) survives into the new one.
+    samples_path(out, subject).unlink(missing_ok=True)
+    if subj_dir.exists():
+        shutil.rmtree(subj_dir)
+    scan = inputs.load_scan(folder)
+    inputs.check_gt(scan.gt)
+    rig = framing(*bounds(scan.meshes), cfg.fov)
+    plans = view_plans(cfg, subject, rig)
+    base = load_preset("studio")
+    integrator = None
+    if cfg.shading == "albedo":
+        # The aov integrator's own channels carry no alpha; the nested one adds RGBA.
+        integrator = {"type": "aov", "aovs": "albedo:albedo", "integrator": {"type": "direct", "hide_emitters": True}}
+    rs = RenderScene(scan.meshes, plans[0].camera, copy.deepcopy(base), RenderSettings(spp=cfg.spp), integrator)
+    neutral = neutral_appearance(base)
+    gt_rel = copy_gt(scan.gt, folder, subj_dir / "gt", cfg.uv_res, out)
+    meta = copy_metadata(folder, subj_dir, out)
+    common = {"subject": subject, "seed": cfg.seed, "res": cfg.res, "uv_res": cfg.uv_res, "corrupt": bool(cfg.corrupt),
+              "config_hash": cfg_hash, "input_hash": in_hash, "gt": gt_rel or None,
+              "params": meta.get("params"), "registration": meta.get("registration"),
+              "label_source": "gt_segmentation" if scan.label_map is not None else "face_labels" if scan.face_labels else "none"}
+    samples, views, sheet = [], [], {"frontal": [], "partial": [], "orbit": [], "seg": []}
+    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="diffav-dataset-writer") as writer:
+        pending = []
+        for plan in plans:
+            lit = plan.kind == "frontal" and cfg.shading == "lit"
+            app = random_appearance(base, plan.seed) if lit else neutral
+            apply_appearance(rs, app, update=False)
+            rs.set_camera(plan.camera)  # updates the scene parameters, lights included
+            rgb, iuv = _render(rs, plan, cfg.shading, app, scan, body_uv)
+            vdir = subj_dir / plan.folder
+            rel = f"subjects/{subject}/{plan.folder}"
+            pending.append(writer.submit(write_view, vdir, plan, rgb, iuv))
+            files = {k: f"{rel}/{name}" for k, name in VIEW_FILES.items()}
+            views.append({"kind": plan.kind, "index": plan.index, "folder": rel, "yaw": plan.yaw,
+                          "elevation": plan.elevation, "spp": plan.spp, "files": files, "camera": plan.camera.to_dict()})
+            if plan.kind != "frontal":
+                sheet[plan.kind].append(rgb if plan.kind == "orbit" else colorize(iuv.labels))
+                continue
+            src, info = (corrupt_iuv(iuv, stable_seed(plan.seed, "corrupt")) if cfg.corrupt else (iuv, None))
+            pm = partial_maps(rgb, src.uv, splat_mask(src.mask, src.depth, erode=1), src.labels, cfg.uv_res)
+            pending.append(writer.submit(write_partial, vdir, pm, src if cfg.corrupt else None))
+            files.update({k: f"{rel}/{name}" for k, name in PARTIAL_FILES.items()})
+            if cfg.corrupt:
+                files["iuv_corrupt"] = f"{rel}/iuv_corrupt.exr"
+            files["views"] = f"subjects/{subject}/views.json"
+            samples.append({**common, "view": plan.index, "view_seed": plan.seed, "yaw": plan.yaw,
+                            "elevation": plan.elevation, "camera": plan.camera.to_dict(), "appearance": app.info,
+                            "corruption": info, "files": files, "coverage": coverage(pm.visibility, body_uv.layout),
+                            "texels": int(pm.visibility.sum()), "pixels": pm.pixels_used})
+            sheet["frontal"].append(rgb)
+            sheet["partial"].append(pm.texture)
+        for f in pending:
+            f.result()  # re-raises a write error (disk full, ...) here
+    write_json(subj_dir / "views.json", views)
+    if cfg.contact_sheets:
+        write_sheet(out / "contact" / f"{subject}.png", sheet, scan, cfg.uv_res)
+    write_subject_samples(out, subject, samples)
+    return SubjectResult(subject, "done", samples=len(samples), seconds=time.perf_counter() - t0,
+                         coverage=[s["coverage"] for s in samples])
+
+
+def _render(rs, plan: ViewPlan, shading: str, app, scan, body_uv: BodyUV) -> tuple[np.ndarray, IUV]:
+    """(rgb (H, W, 3) linear, composited over the view's background; the view's exact IUV)."""
+    from diffav.render.passes import render_surface
+
+    img = np.array(rs.mi.render(rs.scene, spp=int(plan.spp), seed=int(plan.seed)), dtype=np.float32)
+    alpha = np.clip(img[..., 3], 0.0, 1.0)
+    # Emitters are hidden, so colour is premultiplied by coverage: composite with the alpha.
+    colour = img[..., 4:7] if shading == "albedo" else img[..., :3]
+    rgb = colour + (1.0 - alpha)[..., None] * background_image(app.background, rs.width, rs.height)
+    surf = render_surface(rs)
+    m = surf.mask
+    labels = np.zeros(m.shape, np.int32)
+    if scan.label_map is not None:
+        labels = surf.segmentation.astype(np.int32)
+    elif scan.face_labels:
+        for i, fl in enumerate(scan.face_labels):
+            sel = surf.shape == i
+            labels[sel] = fl[surf.face[sel]]
+    part = np.where(m, 1, 0).astype(np.int32)
+    if body_uv.parts is not None and m.any():
+        p = body_uv.parts
+        part[m] = p.ravel()[texel_index(surf.uv[m].astype(np.float64), p.shape[0])]
+    return rgb.astype(np.float32), IUV(m, surf.uv, part, labels, surf.depth)
+
+
+def build_dataset(scans: str | Path, out: str | Path, cfg: BuildConfig, opts: RunOptions) -> dict:
+    """Build (or resume) the dataset of every complete subject of ``scans`` in this shard.
+
+    Returns:
+        a summary (also written to ``OUT/build.json``): samples in the manifest, subjects done,
+        skipped and failed (with the failure messages), seconds.
+
+    Raises:
+        InputError: a bad option, a missing or empty scan folder, an unwritable output folder.
+    """
+    from tqdm import tqdm
+
+    from diffav.data.dataset.executors import check_not_bootstrapping, run_tasks
+    from diffav.data.dataset.manifest import MANIFEST, assemble_manifest
+    from diffav.io.atomic import check_writable_dir, ensure_writable_dir, write_json
+
+    t0 = time.perf_counter()
+    check_not_bootstrapping()
+    cfg.validate()
+    opts.validate()
+    scans = Path(scans).resolve()
+    complete, incomplete = inputs.discover_subjects(scans)
+    check_writable_dir(out)
+    i, n = opts.shard
+    mine = complete[i::n]
+    out_dir = ensure_writable_dir(out).resolve()
+    body_uv = body_uv_info(cfg.uv_res)
+    tasks = [SubjectTask(s, str(scans), str(out_dir), cfg, opts.resume) for s in mine]
+    results: list[SubjectResult] = []
+    with tqdm(total=len(tasks), desc="subjects", unit="subject", disable=not opts.progress) as bar:
+        for r in run_tasks(tasks, body_uv, opts):
+            results.append(r)
+            bar.update(1)
+            if r.status == "failed":
+                bar.write(f"diffav: subject failed: {r.message}")
+    lines, missing = assemble_manifest(out_dir, complete, cfg.hash())
+    seconds = time.perf_counter() - t0
+    by = {k: sorted((r for r in results if r.status == k), key=lambda r: r.subject) for k in ("done", "skipped", "failed")}
+    built = sum(r.samples for r in by["done"])
+    cov = [c for r in by["done"] for c in r.coverage]
+    summary = {
+        "config": {**asdict(cfg), "hash": cfg.hash()},
+        "run": {"shard": f"{i}/{n}", "workers": opts.workers, "executor": opts.executor, "resume": opts.resume},
+        "subjects": {"found": len(complete) + len(incomplete), "complete": len(complete), "shard": len(mine),
+                     "done": len(by["done"]), "skipped": len(by["skipped"]), "failed": len(by["failed"]),
+                     "incomplete": incomplete},
+        "failures": [r.message for r in by["failed"]],
+        "samples": lines,
+        "samples_built": built,
+        "missing": missing,
+        "coverage": {"mean": float(np.mean(cov)), "min": float(np.min(cov)), "max": float(np.max(cov))} if cov else None,
+        "seconds": seconds,
+        "samples_per_minute": 60.0 * built / seconds if built else 0.0,
+        "manifest": str(out_dir / MANIFEST),
+    }
+    write_json(out_dir / "build.json", summary)
+    return summary
+
+
+def format_summary(summary: dict) -> str:
+    """A few lines for the terminal."""
+    s = summary["subjects"]
+    lines = [
+        f"{summary['samples']} sample(s) in {summary['manifest']}; this run: {s['done']} subject(s) built "
+        f"({summary['samples_built']} samples), {s['skipped']} already done, {s['failed']} failed, "
+        f"{summary['seconds']:.1f} s ({summary['samples_per_minute']:.1f} samples/min)"
+    ]
+    if s["incomplete"]:
+        lines.append(f"  skipped {len(s['incomplete'])} incomplete subject folder(s): {', '.join(s['incomplete'][:10])}")
+    for msg in summary["failures"]:
+        lines.append(f"  failed: {msg}")
+    if summary["coverage"]:
+        c = summary["coverage"]
+        lines.append(f"  UV coverage per frontal view: mean {c['mean']:.1%} (min {c['min']:.1%}, max {c['max']:.1%})")
+    return "\n".join(lines)

@@ -1,0 +1,180 @@
+"""Bodies and poses of synthetic subjects: Anny phenotypes and plausible standing poses.
+
+Poses are built from rotations about axes of the diffav world frame (Y up, facing +Z) in the rest
+configuration. Anny poses its bones in the "local-ref" parameterisation: each bone's delta is a
+rotation in world-aligned axes carried along by its parents, so a rest-frame axis (an elbow's hinge,
+say) stays right whatever the parent bones do. Anny's own frame is Z up, facing -Y; ``_to_anny``
+maps a world rotation vector into it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from diffav.body.anny_body import ANNY_TO_WORLD, PHENOTYPES
+from diffav.data.synth.config import SynthConfig
+
+HARD_KINDS = ("bent_elbows", "arm_raised", "twist", "step", "mixed")
+_C = ANNY_TO_WORLD.numpy()
+
+
+def _to_anny(rotvec_world) -> np.ndarray:
+    """(3,) world-axis rotation vector -> Anny's axes (world = C @ anny)."""
+    return _C.T @ np.asarray(rotvec_world, np.float64)
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, np.float64)
+    return v / max(float(np.linalg.norm(v)), 1e-12)
+
+
+def sample_phenotype(rng: np.random.Generator, cfg: SynthConfig) -> dict[str, float]:
+    """An adult's phenotype: {name: value in [0, 1]} for Anny's ``PHENOTYPES``.
+
+    Gender is 0 for male and 1 for female in Anny; most draws are near either end, a few between.
+    """
+    kind = rng.choice(3, p=[0.42, 0.42, 0.16])
+    gender = (rng.uniform(0.0, 0.15), rng.uniform(0.85, 1.0), rng.uniform(0.15, 0.85))[kind]
+    vals = {
+        "gender": gender,
+        "age": rng.uniform(*cfg.age),
+        "muscle": rng.uniform(*cfg.muscle),
+        "weight": rng.uniform(*cfg.weight),
+        "height": rng.uniform(*cfg.height),
+        "proportions": rng.uniform(*cfg.proportions),
+    }
+    return {k: float(vals[k]) for k in PHENOTYPES}
+
+
+class PoseBuilder:
+    """Accumulates world-axis joint rotations into Anny's (J, 3) axis-angle pose.
+
+    Args:
+        bone_names: the body's bones (``AnnyBody.bone_names``).
+        joints: {COCO keypoint name: (3,) rest position, metres} of the subject's rest body.
+    """
+
+    def __init__(self, bone_names, joints: dict[str, np.ndarray]):
+        self.index = {n: i for i, n in enumerate(bone_names)}
+        self.pose = np.zeros((len(bone_names), 3))
+        self.joints = joints
+
+    def rotate(self, bone: str, axis, angle: float) -> None:
+        """Add a rotation of ``angle`` about world ``axis`` (rest frame) to ``bone``."""
+        import roma
+        import torch
+
+        i = self.index[bone]
+        new = torch.as_tensor(_to_anny(_unit(axis) * angle))
+        old = torch.as_tensor(self.pose[i])
+        # Compose (new after old); both act in the same carried frame.
+        R = roma.rotvec_to_rotmat(new) @ roma.rotvec_to_rotmat(old)
+        self.pose[i] = roma.rotmat_to_rotvec(R).numpy()
+
+    def limb_dir(self, a: str, b: str) -> np.ndarray:
+        return _unit(self.joints[b] - self.joints[a])
+
+
+def _arm(pb: PoseBuilder, side: str, down: float, forward: float, elbow: float, twist: float) -> None:
+    """Pose one arm: ``down`` radians below horizontal, swung ``forward``, elbow bent ``elbow``."""
+    s = 1.0 if side == "L" else -1.0
+    name = "left" if side == "L" else "right"
+    d_up = pb.limb_dir(f"{name}_shoulder", f"{name}_elbow")
+    rest_down = float(np.arcsin(np.clip(-d_up[1], -1, 1)))
+    lift = rest_down - down  # > 0 raises the arm (about +Z for the left arm, -Z for the right)
+    if lift > 0.6:  # arms above about 20 degrees below horizontal: the clavicle helps, as in life
+        pb.rotate(f"clavicle.{side}", (0, 0, s), 0.25 * (lift - 0.6))
+        pb.rotate(f"shoulder01.{side}", (0, 0, s), 0.25 * (lift - 0.6))
+        lift = 0.6 + 0.5 * (lift - 0.6)
+    pb.rotate(f"upperarm01.{side}", (0, 0, s), lift)
+    pb.rotate(f"upperarm01.{side}", (1, 0, 0), -forward)
+    pb.rotate(f"upperarm02.{side}", d_up, s * twist)
+    # The hinge is perpendicular to the upper arm and to the body's forward axis: flexing swings
+    # the forearm forward and up.
+    hinge = np.cross(d_up, (0.0, 0.0, 1.0))
+    pb.rotate(f"lowerarm01.{side}", hinge, s * elbow)
+
+
+def sample_pose(rng: np.random.Generator, cfg: SynthConfig, bone_names, joints) -> tuple[np.ndarray, str]:
+    """A standing pose with small random articulation, arms clear of the torso.
+
+    Args:
+        rng: the subject's generator.
+        bone_names: ``AnnyBody.bone_names`` (J = 104).
+        joints: {COCO keypoint name: (3,) rest position} of the subject's body.
+
+    Returns:
+        pose (J, 3) float32 axis-angle (Anny's local-ref), and its kind: ``"standing"`` or one of
+        :data:`HARD_KINDS`.
+    """
+    pb = PoseBuilder(bone_names, joints)
+    a = cfg.articulation
+    hard = rng.random() < cfg.hard_pose_prob
+    kind = str(rng.choice(HARD_KINDS)) if hard else "standing"
+    arms = {}
+    for side in ("L", "R"):
+        arms[side] = {
+            "down": rng.uniform(*cfg.arm_down),
+            "forward": rng.normal(0.1, 0.12),
+            "elbow": abs(rng.normal(0.0, 0.15)),
+            "twist": rng.normal(0.0, 0.2),
+        }
+    if kind in ("bent_elbows", "mixed"):
+        for side in ("L", "R"):
+            if side == "L" or rng.random() < 0.7:
+                arms[side]["elbow"] = rng.uniform(0.6, 1.5)
+                arms[side]["forward"] = rng.uniform(0.0, 0.5)
+    if kind in ("arm_raised", "mixed"):
+        side = "L" if rng.random() < 0.5 else "R"
+        arms[side]["down"] = rng.uniform(-0.7, 0.1)  # up to 40 degrees above horizontal
+        arms[side]["forward"] = rng.uniform(-0.1, 0.6)
+        arms[side]["elbow"] = rng.uniform(0.0, 0.8)
+    for side in ("L", "R"):
+        _arm(pb, side, **arms[side])
+
+    # Torso and head: a little lean and turn, more for the twist pose.
+    twist = rng.uniform(-0.6, 0.6) if kind in ("twist", "mixed") else rng.normal(0, a)
+    lean = rng.normal(0.0, a)
+    side_lean = rng.normal(0.0, a * 0.6)
+    for bone in ("spine03", "spine02", "spine01"):
+        pb.rotate(bone, (0, 1, 0), twist / 3)
+        pb.rotate(bone, (1, 0, 0), lean / 3)
+        pb.rotate(bone, (0, 0, 1), side_lean / 3)
+    head_turn = rng.normal(0.0, 2 * a) - 0.3 * twist
+    pb.rotate("neck01", (0, 1, 0), head_turn / 2)
+    pb.rotate("head", (0, 1, 0), head_turn / 2)
+    # Pitch stays small and mostly downwards: looking up pushes Anny's throat cavity (skinned
+    # to the head bone) out through the front of the neck.
+    pb.rotate("head", (1, 0, 0), float(np.clip(rng.normal(0.03, a), -0.03, 0.15)))
+    pb.rotate("head", (0, 0, 1), rng.normal(0.0, a))
+
+    # Legs: slightly apart; the step pose bends one hip and knee, the foot kept level.
+    step_side = ("L", "R")[int(rng.integers(2))] if kind in ("step", "mixed") else None
+    for side in ("L", "R"):
+        s = 1.0 if side == "L" else -1.0
+        pb.rotate(f"upperleg01.{side}", (0, 0, 1), s * rng.uniform(0.0, 0.12))
+        hip = rng.normal(0.0, a)
+        knee = abs(rng.normal(0.0, a))
+        if side == step_side:
+            hip = rng.uniform(0.25, 0.7)
+            knee = hip + rng.uniform(0.1, 0.6)
+        pb.rotate(f"upperleg01.{side}", (1, 0, 0), -hip)
+        pb.rotate(f"lowerleg01.{side}", (1, 0, 0), knee)
+        pb.rotate(f"foot.{side}", (1, 0, 0), hip - knee)
+    return pb.pose.astype(np.float32), kind
+
+
+def hands_clear(vertices: np.ndarray, part_labels: np.ndarray, part_names, clearance: float = 0.03) -> bool:
+    """Whether the forearms and hands of a posed body stay ``clearance`` metres from its head and
+    torso (a hand inside the body would be a broken scan).
+
+    Args:
+        vertices: (V, 3) posed vertices. part_labels: (V,) into ``part_names``.
+    """
+    from scipy.spatial import cKDTree
+
+    idx = {n: k for k, n in enumerate(part_names)}
+    arms = np.isin(part_labels, [idx[n] for n in ("lower_arm_l", "lower_arm_r", "hand_l", "hand_r")])
+    core = np.isin(part_labels, [idx["head"], idx["torso"]])
+    d, _ = cKDTree(vertices[core]).query(vertices[arms], distance_upper_bound=clearance)
+    return bool(np.isinf(d).all())
