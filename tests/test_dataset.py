@@ -217,8 +217,6 @@ def test_build_writes_every_file(reference):
 def test_labels_from_face_labels_match_gt_segmentation(reference):
     """Subject b is subdivided: its segmentation view (labels through the gt UV map) and face
     labels (scan_face_labels.npy through the face index) must mostly agree."""
-    from diffav.data.dataset.inputs import load_scan
-
     s, out = reference
     d = json.loads((out / "samples" / "b_sub.jsonl").read_text().splitlines()[0])
     e = read_exr(out / d["files"]["iuv"])
@@ -247,6 +245,20 @@ def test_other_seed_other_views():
     assert len(a) == 3 + 8 + 20 and all(abs(p.yaw) <= np.pi / 2 for p in a[:3])
 
 
+def test_ground_truth_of_another_resolution_is_resampled(body, tmp_path, backend):
+    """The generator's uv_res (512 by default) need not be the dataset's."""
+    from diffav.data.dataset.torch_dataset import CompletionDataset
+
+    write_subject(tmp_path / "scans" / "big_gt", body, uv_res=128, seed=3)
+    out = tmp_path / "out"
+    run_dataset_build(cfg(tmp_path / "scans", out, res=32, frontal=1, orbit=0, seg_views=0))
+    item = CompletionDataset(out / "manifest.jsonl")[0]
+    assert item["gt_texture"].shape == (3, 64, 64) and item["gt_segmentation"].shape == (64, 64)
+    assert item["gt_displacement"].shape == (3, 64, 64) and abs(float(item["gt_displacement"][2].mean()) - 0.01) < 1e-6
+    src = read_label_map(tmp_path / "scans" / "big_gt" / "gt_segmentation.png")
+    assert (item["gt_segmentation"].numpy() == src[::2, ::2]).mean() > 0.95  # nearest, not blended
+
+
 # ---------------------------------------------------------------------------------------------
 # Resume, executors, shards
 
@@ -258,11 +270,11 @@ def test_killed_build_resumes_to_the_same_manifest(scans, reference, tmp_path):
             "--uv-res", "64", "--spp", "4", "--frontal", "2", "--orbit", "1", "--seg-views", "1", "--corrupt",
             "--no-progress"]
     proc = subprocess.Popen(args, cwd=Path(__file__).parents[1], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 300  # generous: CI machines can be slow
     try:
         while not list((out / "samples").glob("*.jsonl")):
             assert proc.poll() is None, proc.communicate()[1].decode()[-2000:]
-            assert time.monotonic() < deadline, "no subject finished within 120 s"
+            assert time.monotonic() < deadline, "no subject finished within 300 s"
             time.sleep(0.01)
         os.kill(proc.pid, signal.SIGKILL)
     finally:

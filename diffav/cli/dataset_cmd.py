@@ -14,7 +14,8 @@ from typing import Literal
 
 @dataclass
 class DatasetBuildConfig:
-    """Build the completion dataset: per subject, random frontal views (partial texture, segmentation and visibility in UV), orbit and segmentation views, and a manifest. A rerun resumes.
+    """Build the completion dataset: per subject, random frontal views (partial texture,
+    segmentation and visibility in UV), orbit and segmentation views, and a manifest. A rerun resumes.
 
     Attributes:
         scans: folder of subject folders (scan.obj/.mtl/.png, gt_* maps, params.json written last).
@@ -26,7 +27,8 @@ class DatasetBuildConfig:
         orbit: views evenly spaced around the subject (for registration init).
         seg_views: views on two elevation rings (for segmentation projection).
         seed: seed of everything random; the same seed gives an identical manifest.
-        corrupt: corrupt the IUV like DensePose (misalignment, uv jitter, part bleeding, dropouts) before the partial maps are taken.
+        corrupt: corrupt the IUV like DensePose (misalignment, uv jitter, part bleeding, dropouts)
+            before the partial maps are taken.
         shard: i/N: build the subjects at positions i, i+N, ... of the sorted list.
         workers: processes on this machine (with --executor ray and no --address: CPUs of the local Ray cluster).
         executor: local (this machine) or ray.

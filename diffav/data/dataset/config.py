@@ -60,7 +60,7 @@ class BuildConfig:
         """Samples per pixel of the cheaper orbit and segmentation views."""
         return int(self.aux_spp) if self.aux_spp > 0 else max(1, int(self.spp) // 4)
 
-    def validate(self) -> "BuildConfig":
+    def validate(self) -> BuildConfig:
         """Raise InputError (one line, naming the option) for a bad value; return self."""
         for name in ("res", "uv_res", "spp", "frontal"):
             _positive_int(name, getattr(self, name))
@@ -105,7 +105,7 @@ class RunOptions:
     resume: bool = True
     progress: bool = True
 
-    def validate(self) -> "RunOptions":
+    def validate(self) -> RunOptions:
         i, n = self.shard
         if n < 1 or not 0 <= i < n:
             raise InputError(f"--shard must be i/N with 0 <= i < N, got {i}/{n}")

@@ -157,7 +157,8 @@ def _run_ray(tasks: list[SubjectTask], body_uv: BodyUV, opts: RunOptions) -> Ite
                     yield ray.get(r)
                 except Exception as exc:  # noqa: BLE001 - a crashed worker fails its subject only
                     msg = " ".join(str(exc).split())[:300]
-                    yield SubjectResult(task.subject, "failed", message=f"{task.subject}: Ray task failed ({type(exc).__name__}: {msg})")
+                    msg = f"{task.subject}: Ray task failed ({type(exc).__name__}: {msg})"
+                    yield SubjectResult(task.subject, "failed", message=msg)
     finally:
         if started:
             ray.shutdown()

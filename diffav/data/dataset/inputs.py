@@ -115,7 +115,8 @@ def load_scan(folder: Path) -> Scan:
             raise InputError(f"{fl_path}: not a readable .npy array ({exc})") from None
         total = sum(len(m.faces) for m in meshes)
         if labels.ndim != 1 or not np.issubdtype(labels.dtype, np.integer) or len(labels) != total:
-            raise InputError(f"{fl_path}: expected ({total},) integer labels, one per scan face, got {labels.shape} {labels.dtype}")
+            got = f"{labels.shape} {labels.dtype}"
+            raise InputError(f"{fl_path}: expected ({total},) integer labels, one per scan face, got {got}")
         # Face labels follow the file's face order; meshes come out of the file in that order.
         offsets = np.cumsum([0] + [len(m.faces) for m in meshes])
         face_labels = [labels[a:b].astype(np.int32) for a, b in zip(offsets[:-1], offsets[1:])]

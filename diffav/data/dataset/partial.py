@@ -5,8 +5,9 @@ The lookup goes pixel -> texel. The inverse (texel -> surface point -> pixel) wo
 needs the 3-D surface of each texel, i.e. a registered body, which the input photo doesn't have;
 so sparse maps are expected: with 256² views (the person covers about 7 % of the pixels) and a
 256² map, a frontal view fills about 10 % of the layout's texels (6-13 % over yaw), about one
-pixel per covered texel, in a dotted pattern where the surface is seen at a grazing angle. Pixels on the silhouette, and on occlusion edges inside it, mix two surfaces
-(or the background) in their colour; they are dropped before splatting.
+pixel per covered texel, in a dotted pattern where the surface is seen at a grazing angle.
+Pixels on the silhouette, and on occlusion edges inside it, mix two surfaces (or the background)
+in their colour; they are dropped before splatting.
 """
 
 from __future__ import annotations
@@ -54,9 +55,9 @@ def splat_mask(mask: np.ndarray, depth: np.ndarray | None = None, erode: int = 1
         # BORDER_CONSTANT 0: a subject cut by the image border loses its border pixels too.
         keep = cv2.erode(keep.astype(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
     if depth is not None:
-        d = np.where(mask, depth, np.inf).astype(np.float32)
-        lo = cv2.erode(d, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE)
-        hi = cv2.dilate(np.where(mask, depth, -np.inf).astype(np.float32), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE)
+        k = np.ones((3, 3), np.uint8)
+        lo = cv2.erode(np.where(mask, depth, np.inf).astype(np.float32), k, borderType=cv2.BORDER_REPLICATE)
+        hi = cv2.dilate(np.where(mask, depth, -np.inf).astype(np.float32), k, borderType=cv2.BORDER_REPLICATE)
         keep &= (hi - lo) <= depth_edge
     return keep
 

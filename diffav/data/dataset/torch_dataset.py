@@ -44,9 +44,10 @@ class CompletionDataset(torch.utils.data.Dataset):
 
         s = self.samples[index]
         f = s["files"]
+        visible = read_image(self._path(f["visibility"]))[..., :1] > 0.5
         item = {
             "partial_texture": _chw(read_image(self._path(f["partial_texture"]))[..., :3]),
-            "visibility": torch.from_numpy((read_image(self._path(f["visibility"]))[..., :1] > 0.5).astype(np.float32)).permute(2, 0, 1),
+            "visibility": _chw(visible),
             "partial_segmentation": torch.from_numpy(read_label_map(self._path(f["partial_segmentation"])).astype(np.int64)),
         }
         gt = s.get("gt") or {}
@@ -58,9 +59,10 @@ class CompletionDataset(torch.utils.data.Dataset):
             path = self._path(gt["displacement"])
             ch = read_exr(path)
             try:
-                item["gt_displacement"] = torch.from_numpy(np.stack([ch["disp.T"], ch["disp.B"], ch["disp.N"]]).astype(np.float32))
+                disp = np.stack([ch["disp.T"], ch["disp.B"], ch["disp.N"]])
             except KeyError as exc:
                 raise InputError(f"{path}: lacks displacement channel {exc}") from None
+            item["gt_displacement"] = torch.from_numpy(disp.astype(np.float32))
         return item
 
 
