@@ -58,7 +58,9 @@ class BodyOutput:
 
     Attributes:
         vertices: (B, V, 3) posed vertices with offsets, metres, world frame.
-        rest_vertices: (B, V, 3) rest-pose vertices with offsets (T in the paper), metres.
+        rest_vertices: (B, V, 3) rest-pose vertices with offsets (T in the paper), metres, in the
+            model's rest frame with world axes. This frame is not the posed output's: Anny's zero
+            pose moves the body a few centimetres from its rest template.
         joints: (B, K, 3) keypoints of the posed body without offsets; the first 17 are COCO-17
             in COCO order, see :attr:`BodyModel.joint_names`.
     """

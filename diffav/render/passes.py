@@ -100,7 +100,9 @@ def render_surface(rs: RenderScene) -> SurfacePasses:
     normal[~mask] = 0.0
     face = np.array(pi.prim_index, dtype=np.int64).reshape(H, W)
     face[~mask] = -1
-    u, v = np.array(prim_uv.x).reshape(H, W), np.array(prim_uv.y).reshape(H, W)
+    # Missed rays carry NaN barycentrics; zero them before any arithmetic or cast.
+    u = np.where(mask, np.nan_to_num(np.array(prim_uv.x).reshape(H, W)), 0.0)
+    v = np.where(mask, np.nan_to_num(np.array(prim_uv.y).reshape(H, W)), 0.0)
     bary = np.stack([1.0 - u - v, u, v], -1).astype(np.float32)
     bary[~mask] = 0.0
     shp = np.array(shape_idx, dtype=np.int32).reshape(H, W)
