@@ -268,3 +268,16 @@ def test_demo_validates_too(capsys, tmp_path):
     rc, _, err = _run(capsys, ["demo", "--views", "0", "--out", str(tmp_path / "d")])
     _assert_clean_error(rc, err, "--views")
     assert not (tmp_path / "d").exists()
+
+
+def test_obj_with_missing_material_or_texture_names_it(tmp_path, capsys):
+    """trimesh would quietly substitute a grey 2x2 image; diffav says what is missing."""
+    from diffav.cli.main import main
+
+    obj = tmp_path / "m.obj"
+    obj.write_text("mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl a\nf 1/1 2/2 3/3\n")
+    assert main(["render", str(obj), "--out", str(tmp_path / "o1"), "--res", "16", "--views", "1"]) == 2
+    assert "material library 'm.mtl' is missing" in capsys.readouterr().err
+    (tmp_path / "m.mtl").write_text("newmtl a\nmap_Kd gone.png\n")
+    assert main(["render", str(obj), "--out", str(tmp_path / "o2"), "--res", "16", "--views", "1"]) == 2
+    assert "texture 'gone.png' is missing" in capsys.readouterr().err

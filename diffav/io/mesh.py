@@ -69,6 +69,33 @@ def read_texture(texture: str | Path) -> np.ndarray:
     return srgb_to_linear(img[..., :3])
 
 
+def check_obj_references(path: Path) -> None:
+    """Fail when an OBJ names a material library, or an MTL a texture, that is not there.
+
+    trimesh quietly puts a 2x2 grey image in place of a missing material, so without this a
+    scan whose texture went missing would render grey without a word.
+    """
+    try:
+        with open(path, "rb") as f:
+            libs = [line.split(None, 1)[1].decode("utf-8", "replace").strip() for line in f if line.startswith(b"mtllib ")]
+    except OSError:
+        return  # unreadable files get trimesh's own error below
+    for lib in libs:
+        mtl = path.parent / lib
+        if not mtl.is_file():
+            raise InputError(f"{path}: its material library '{lib}' is missing (looked for {mtl})")
+        try:
+            lines = mtl.read_text(errors="replace").splitlines()
+        except OSError as exc:
+            raise InputError(f"{mtl}: material library not readable ({exc.strerror})") from None
+        for line in lines:
+            parts = line.strip().split()
+            if parts and parts[0] == "map_Kd" and len(parts) > 1:
+                tex = mtl.parent / parts[-1]
+                if not tex.is_file():
+                    raise InputError(f"{mtl}: texture '{parts[-1]}' is missing (looked for {tex})")
+
+
 def load_meshes(path: str | Path, texture: str | Path | np.ndarray | None = None, name: str = "mesh") -> list[RenderMesh]:
     """Load every triangle mesh in a file, in the file's own units and axes.
 
@@ -88,6 +115,9 @@ def load_meshes(path: str | Path, texture: str | Path | np.ndarray | None = None
     override = None
     if texture is not None:
         override = read_texture(texture) if not isinstance(texture, np.ndarray) else np.asarray(texture, np.float32)
+
+    if path.suffix.lower() == ".obj" and override is None:
+        check_obj_references(path)
 
     import trimesh
 
