@@ -386,7 +386,7 @@ def test_bad_subjects_fail_alone(scans, tmp_path):
     assert (s["subjects"]["done"], s["subjects"]["failed"]) == (2, 2)
     assert s["subjects"]["incomplete"] == ["f_unfinished"]
     f1, f2 = s["failures"]
-    assert f1.startswith("c_notex: ") and "no texture" in f1 and "c_notex/scan.obj" in f1
+    assert f1.startswith("c_notex: ") and "material library 'scan.mtl' is missing" in f1 and "c_notex/scan.obj" in f1
     assert f2.startswith("d_garbage: ") and "d_garbage/scan.obj" in f2 and "no triangle mesh" in f2
     lines = [json.loads(x) for x in (out / "manifest.jsonl").read_text().splitlines()]
     assert [d["subject"] for d in lines] == ["a_smooth", "e_nogt"]
