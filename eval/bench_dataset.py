@@ -28,7 +28,6 @@ import argparse
 import datetime
 import json
 import math
-import platform
 import shutil
 import statistics
 import subprocess
@@ -46,28 +45,7 @@ REF_SPP = 1024
 BOUNCES = 4  # Cycles max_bounces; Mitsuba's max_depth counts path vertices: bounces + 2
 
 
-def machine() -> str:
-    import os
-
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores, {cpu}, {platform.system()}"
-
-
-def timed(fn, repeats=3):
-    fn()  # warm-up: JIT compile
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
+from bench_render import machine, timed  # noqa: E402  (eval/ scripts share these)
 
 
 def rmse(a, b) -> float:
