@@ -14,19 +14,14 @@ from diffav.render.camera import Camera
 from diffav.render.passes import RGBPass, SurfacePasses
 
 
-@functools.lru_cache(maxsize=4)
-def label_palette(n: int = 256) -> np.ndarray:
-    """(n, 3) uint8 fixed, distinct colours; label 0 is black."""
-    rng = np.random.default_rng(7)
-    pal = np.zeros((n, 3), np.uint8)
-    golden = 0.618033988749895
-    for i in range(1, n):
-        h = (i * golden) % 1.0
-        s, v = 0.55 + 0.45 * rng.random(), 0.75 + 0.25 * rng.random()
-        k = np.array([5.0, 3.0, 1.0])
-        rgb = v - v * s * np.clip(np.minimum(np.mod(k + h * 6, 6), 4 - np.mod(k + h * 6, 6)), 0, 1)
-        pal[i] = to_uint8(rgb)
-    pal.setflags(write=False)  # shared through the cache
+@functools.lru_cache(maxsize=1)
+def _preview_palette() -> np.ndarray:
+    """The UV toolkit's label palette, so render previews, synthetic-subject previews and
+    dataset images colour a label alike; cached because previews are drawn every view."""
+    from diffav.uv import label_colors
+
+    pal = label_colors(256)
+    pal.setflags(write=False)
     return pal
 
 
@@ -70,7 +65,7 @@ def _exr_channels(rgb, surf, passes) -> dict[str, np.ndarray]:
 def previews(rgb: RGBPass | None, surf: SurfacePasses | None, passes: tuple[str, ...]) -> dict[str, np.ndarray]:
     """uint8 preview images by pass name."""
     out: dict[str, np.ndarray] = {}
-    pal = label_palette()
+    pal = _preview_palette()
     if rgb is not None and "rgb" in passes:
         out["rgb"] = linear_to_srgb8(rgb.rgb)
     if rgb is not None and "alpha" in passes:
