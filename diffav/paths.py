@@ -1,7 +1,6 @@
 """Every asset path diffav uses resolves here. Environment overrides:
 
 - ``DIFFAV_SCENES_DIR``: folder of scene presets (default: ``scenes/`` at the repository root).
-- ``DIFFAV_CACHE_DIR``: cache for derived data such as UV rasters (default ``~/.cache/diffav``).
 """
 
 from __future__ import annotations
@@ -14,12 +13,6 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 
 def scenes_dir() -> Path:
     return Path(os.environ.get("DIFFAV_SCENES_DIR", REPO_ROOT / "scenes"))
-
-
-def cache_dir() -> Path:
-    path = Path(os.environ.get("DIFFAV_CACHE_DIR", Path.home() / ".cache" / "diffav"))
-    path.mkdir(parents=True, exist_ok=True)
-    return path
 
 
 def anny_data_dir() -> Path:

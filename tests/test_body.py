@@ -76,7 +76,7 @@ def test_shape_changes_height(body):
     tall[0, 4] = 1.0
     short = tall.clone()
     short[0, 4] = 0.0
-    h = [float(body(shape=s).vertices[0, :, 1].ptp() if hasattr(torch.Tensor, "ptp") else np.ptp(body(shape=s).vertices[0, :, 1].numpy())) for s in (short, tall)]
+    h = [float(np.ptp(body(shape=s).vertices[0, :, 1].numpy())) for s in (short, tall)]
     assert h[1] > h[0] + 0.1
 
 

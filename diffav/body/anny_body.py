@@ -158,11 +158,9 @@ class AnnyBody(BodyModel):
         rest = m.get_rest_model(coeffs)
         # The root stays at rest inside Anny; the global orientation is applied below, in the
         # world frame, so that pose[:, 0] means the same for every backend.
-        local = pose.clone() if pose.requires_grad else pose
-        rot = roma.rotvec_to_rotmat(torch.cat([torch.zeros_like(local[:, :1]), local[:, 1:]], dim=1))
-        delta = torch.zeros(B, self.num_joints, 4, 4, dtype=self.dtype, device=phen.device)
-        delta = delta + torch.eye(4, dtype=self.dtype, device=phen.device)
-        delta = torch.cat([torch.cat([rot, delta[..., :3, 3:]], dim=-1), delta[..., 3:, :]], dim=-2)
+        rot = roma.rotvec_to_rotmat(torch.cat([torch.zeros_like(pose[:, :1]), pose[:, 1:]], dim=1))
+        delta = torch.eye(4, dtype=self.dtype, device=phen.device).repeat(B, self.num_joints, 1, 1)
+        delta[..., :3, :3] = rot  # (B, J, 4, 4) local rotations, no translation
         bone_transforms, _ = m.get_bone_transforms(delta, rest["rest_bone_poses"].expand(B, -1, 4, 4))
         rest_v = rest["rest_vertices"].expand(B, -1, -1)
         if offsets is not None:

@@ -119,12 +119,10 @@ def set_backend(
                 log.debug("drjit already imported; DRJIT_LIBLLVM_PATH may be ignored")
             os.environ["DRJIT_LIBLLVM_PATH"] = llvm_path
         else:
-            override_ver = None
             # Never let Dr.Jit find an old LLVM on its own: it aborts the process at compile time.
             candidates = [v for v in candidates if _variant_device(v) != "llvm"]
             if not candidates:
                 raise BackendError(f"no usable LLVM >= {MIN_LLVM} found for Mitsuba's CPU variants; {INSTALL_HINT}")
-            del override_ver
 
     try:
         import mitsuba as mi

@@ -8,7 +8,6 @@ variables, so kernels compiled for the first view are reused for the next.
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -318,11 +317,6 @@ class RenderScene:
         dr.make_opaque(T)
         return T
 
-    def set_vertices(self, name: str, vertices: np.ndarray) -> None:
-        """Replace a mesh's (V, 3) vertex positions, metres."""
-        self.params[f"{name}.vertex_positions"] = self.mi.Float(np.ascontiguousarray(vertices, np.float32).ravel())
-        self.params.update()
-
     def background(self) -> np.ndarray:
         """(H, W, 3) linear background for compositing."""
         key = (self.width, self.height)
@@ -332,9 +326,3 @@ class RenderScene:
 
     def shape_index(self, name: str) -> int:
         return self.shape_names.index(name)
-
-
-def yaw_camera_distance(subject_height: float, fov_x_deg: float, aspect: float) -> float:
-    """Distance at which a subject of ``subject_height`` metres fills the view vertically."""
-    fov_y = 2 * math.atan(math.tan(math.radians(fov_x_deg) / 2) / aspect)
-    return subject_height / 2 / math.tan(fov_y / 2)
