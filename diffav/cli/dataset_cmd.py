@@ -97,29 +97,12 @@ def dataset_build_command(cfg: DatasetBuildConfig) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Standalone entry point (``python -m diffav.cli.dataset_cmd``); errors as ``diffav`` prints them."""
-    import logging
-    import os
+    from diffav.cli.common import run_cli
 
-    import tyro
-
-    from diffav.errors import DiffavError
-
-    level = os.environ.get("DIFFAV_LOG", "WARNING").upper()
-    if not isinstance(logging.getLevelName(level), int):
-        level = "WARNING"  # a typo in DIFFAV_LOG must not turn into a traceback
-    logging.basicConfig(level=level, format="diffav: %(message)s")
-    try:
-        cfg = tyro.cli(DatasetBuildConfig, args=argv, prog="diffav dataset build")
-    except SystemExit as exc:
-        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
-    try:
-        return dataset_build_command(cfg)
-    except DiffavError as exc:
-        print(f"diffav: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("diffav: interrupted; finished subjects are kept, rerun the same command to resume", file=sys.stderr)
-        return 130
+    return run_cli(
+        DatasetBuildConfig, dataset_build_command, argv, "diffav dataset build",
+        "finished subjects are kept, rerun the same command to resume",
+    )
 
 
 if __name__ == "__main__":

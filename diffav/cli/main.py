@@ -3,15 +3,13 @@ docstrings are the help text) and calls the library."""
 
 from __future__ import annotations
 
-import logging
-import os
 import sys
 from dataclasses import dataclass
 from typing import Annotated, Union
 
 import tyro
 
-from diffav.errors import DiffavError
+from diffav.cli.common import parse, run_guarded, setup_logging
 from diffav.render.job import RenderJobConfig
 
 _MESH_HELP = (
@@ -95,10 +93,6 @@ def _info(cfg: InfoConfig) -> int:
     return 0
 
 
-def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or exc.__class__.__name__
-
-
 def _mesh_option_to_positional(args: list[str]) -> list[str]:
     """Accept the older ``--mesh FILE`` / ``--mesh=FILE`` spelling of the positional MESH."""
     out, mesh = [], None
@@ -154,34 +148,18 @@ def _nested(argv: list[str]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``diffav`` command. Errors the user can fix print one line, exit 2."""
-    level = os.environ.get("DIFFAV_LOG", "WARNING").upper()
-    if not isinstance(logging.getLevelName(level), int):
-        level = "WARNING"  # a typo in DIFFAV_LOG must not turn into a traceback
-    logging.basicConfig(level=level, format="diffav: %(message)s")
+    setup_logging()
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in NESTED:
         return _nested(argv)
     if argv and argv[0] == "render":
         argv = ["render", *_mesh_option_to_positional(argv[1:])]
     subcommands = [Annotated[cls, tyro.conf.subcommand(name, description=cls.__doc__)] for name, (_, cls) in COMMANDS.items()]
-    try:
-        cfg = tyro.cli(Union[tuple(subcommands)], args=argv, prog="diffav", description=DESCRIPTION)  # type: ignore[arg-type]
-    except SystemExit as exc:
-        code = exc.code
-        return code if isinstance(code, int) else (0 if code is None else 2)
+    cfg = parse(Union[tuple(subcommands)], argv, "diffav", description=DESCRIPTION)
+    if isinstance(cfg, int):
+        return cfg
     fn = next(f for f, cls in COMMANDS.values() if type(cfg) is cls)
-    try:
-        return fn(cfg)
-    except DiffavError as exc:
-        print(f"diffav: error: {_one_line(exc)}", file=sys.stderr)
-        return 2
-    except OSError as exc:  # disk full, folder removed mid-job, ...: not a bug, no traceback
-        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
-        print(f"diffav: error: {where}{exc.strerror or _one_line(exc)}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("diffav: interrupted; finished views are kept, rerun the same command to resume", file=sys.stderr)
-        return 130
+    return run_guarded(fn, cfg, "finished views are kept, rerun the same command to resume")
 
 
 if __name__ == "__main__":

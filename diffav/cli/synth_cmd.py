@@ -97,25 +97,22 @@ def format_summary(summary: dict) -> str:
     return line
 
 
+def synth_scans_command(cfg: SynthScansConfig) -> int:
+    """Generate and print the summary. Exit code 1 when a subject failed, else 0."""
+    summary = run_synth_scans(cfg)
+    print(format_summary(summary))
+    return 1 if summary["failed"] else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m diffav.cli.synth_cmd [--n N --seed S --out DIR ...]``: exit 0 when every
     subject was written, 1 when some failed, 2 on bad options."""
-    import tyro
+    from diffav.cli.common import run_cli
 
-    from diffav.errors import DiffavError
-
-    try:
-        cfg = tyro.cli(SynthScansConfig, args=list(sys.argv[1:] if argv is None else argv), prog="diffav synth scans")
-    except SystemExit as exc:
-        code = exc.code
-        return code if isinstance(code, int) else (0 if code is None else 2)
-    try:
-        summary = run_synth_scans(cfg)
-    except DiffavError as exc:
-        print(f"diffav: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
-    print(format_summary(summary))
-    return 1 if summary["failed"] else 0
+    return run_cli(
+        SynthScansConfig, synth_scans_command, argv, "diffav synth scans",
+        "finished subjects are kept, rerun the same command to resume",
+    )
 
 
 if __name__ == "__main__":
