@@ -138,30 +138,30 @@ def main():
 
     # Turntable job: diffav's own overhead (set-up, conversions, file writing) against the time
     # the same views take to render alone, in the same process (so JIT kernels are warm for both).
-    from diffav.render.camera import RigConfig, turntable_rig
+    import json
+
+    from diffav.render.camera import Camera
     from diffav.render.job import RenderJobConfig, run_render
 
     views = 8 if args.quick else 36
-    rs, meshes = body_scene(512, 64)
-    lo, hi = meshes[0].vertices.min(0), meshes[0].vertices.max(0)
-    # The job's own framing of the default body (diffav/render/job.py).
-    height = float(max(hi[1] - lo[1], 0.6 * np.linalg.norm(hi - lo)))
-    cams = turntable_rig(views, 512, 512, RigConfig(target=tuple(((lo + hi) / 2).tolist()), subject_height=height, elevation=np.radians(5.0)))
-    # Render-only and job runs alternate, twice each, and the best of each is compared: this
-    # shared 2-core machine's speed drifts by several percent between runs.
-    render_only, wall = float("inf"), float("inf")
+    rs, _ = body_scene(512, 64)
+    # Job and render-only runs alternate, twice each, and the best of each is compared: this
+    # shared 2-core machine's speed drifts by several percent between runs. The render-only
+    # loop renders the very cameras the job wrote, so both frame the body alike.
+    render_only, wall, cams = float("inf"), float("inf"), None
     for _ in range(1 if args.quick else 2):
+        with tempfile.TemporaryDirectory() as tmp:
+            cfg = RenderJobConfig(out=tmp, views=views, res=512, spp=64, rig="turntable", progress=False, animation="gif")
+            t0 = time.perf_counter()
+            s = run_render(cfg)
+            wall = min(wall, time.perf_counter() - t0)
+            cams = cams or [Camera.from_dict(d) for d in json.loads((Path(tmp) / "cameras.json").read_text())]
         t0 = time.perf_counter()
         for i, cam in enumerate(cams):
             rs.set_camera(cam)
             render_rgb(rs, seed=i)
             render_surface(rs)
         render_only = min(render_only, time.perf_counter() - t0)
-        with tempfile.TemporaryDirectory() as tmp:
-            cfg = RenderJobConfig(out=tmp, views=views, res=512, spp=64, rig="turntable", progress=False, animation="gif")
-            t0 = time.perf_counter()
-            s = run_render(cfg)
-            wall = min(wall, time.perf_counter() - t0)
     sec = s["seconds"]
     row("turntable job", f"{views} views 512² 64 spp, passes {cfg.passes}", f"{wall:.2f} s wall; render alone {render_only:.2f} s", "")
     ratio = (wall - render_only) / render_only
