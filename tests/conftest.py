@@ -88,3 +88,25 @@ def tmp_out(tmp_path):
 def pytest_configure(config):
     # Keep warp's banner and Dr.Jit's thread count predictable in CI logs.
     os.environ.setdefault("DIFFAV_LOG", "WARNING")
+
+
+def write_tiny_models(folder, uv_res: int = 64, seed: int = 0):
+    """Untrained, tiny generators for all three stages at ``uv_res``: for pipeline tests that
+    need a model folder, not good outputs."""
+    import torch
+
+    from diffav.completion.model import StageModel
+    from diffav.completion.stages import SPECS
+    from diffav.nn import GeneratorConfig, ResnetGenerator
+
+    torch.manual_seed(seed)
+    for name, spec in SPECS.items():
+        cfg = GeneratorConfig(spec.in_channels, spec.out_channels, width=4, n_down=2, n_res=1, out_activation=spec.out_activation)
+        StageModel(name, uv_res, ResnetGenerator(cfg), {"note": "untrained test model"}).save(folder / f"{name}.safetensors")
+    return folder
+
+
+@pytest.fixture(scope="session")
+def tiny_models(tmp_path_factory):
+    """Folder with untrained 64² models for all three stages (see :func:`write_tiny_models`)."""
+    return write_tiny_models(tmp_path_factory.mktemp("tiny_models"))

@@ -1,0 +1,418 @@
+"""Training one completion stage: WGAN-GP with a conditional patch critic plus the stage's
+reconstruction terms, resumable checkpoints, TensorBoard, and data parallelism under torchrun.
+
+Layout of a run folder ``OUT`` (all three stages may share one):
+
+- ``OUT/<stage>.safetensors``: the generator, exported at every checkpoint (what
+  :class:`~diffav.completion.model.Completer` loads);
+- ``OUT/checkpoints/<stage>/last.pt``: generator, critic, optimisers and RNG states, for resume;
+- ``OUT/tb/<stage>/``: TensorBoard scalars and image grids;
+- ``OUT/<stage>.train.json``: the config and a summary (steps, wall time, last losses).
+
+Data parallelism: under ``torchrun`` every process draws its own batches and gradients are
+averaged with an all-reduce after each backward pass. (DistributedDataParallel's reducer does not
+support the double backward of the gradient penalty; averaging by hand does the same job.)
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from diffav.completion.context import UVContext, body_context
+from diffav.completion.model import StageModel
+from diffav.completion.stages import SPECS, check_stage, stage_input, stage_target, to_unit
+from diffav.errors import InputError
+from diffav.nn import (
+    CriticConfig,
+    GeneratorConfig,
+    PatchCritic,
+    PerceptualLoss,
+    ResnetGenerator,
+    dssim,
+    gradient_penalty,
+    l1_loss,
+    wgan_critic_loss,
+    wgan_generator_loss,
+)
+
+log = logging.getLogger("diffav.train")
+CKPT_FORMAT = "diffav-train-1"
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """lambda_1..4 of the paper: gan, l1, perceptual (texture only), dssim. 0 switches a term off."""
+
+    gan: float = 1.0
+    l1: float = 100.0
+    perceptual: float = 0.0
+    dssim: float = 0.0
+    gp: float = 10.0
+    drift: float = 1e-3  # keeps critic scores near 0 (ProGAN's epsilon-drift); WGAN scores are otherwise unbounded
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One stage's training run.
+
+    Attributes:
+        stage: texture, segmentation or displacement.
+        width / n_down / n_res / norm: generator size (see :class:`~diffav.nn.GeneratorConfig`).
+        critic_width / critic_layers: patch critic size.
+        steps: generator updates in total (a resumed run continues to this count).
+        max_minutes: stop (and checkpoint) after this much wall time in this invocation; 0: no limit.
+        batch_size: per process.
+        n_critic: critic updates per generator update.
+        lr / betas: Adam, for both networks (WGAN-GP's usual betas).
+        weights: loss weights.
+        vgg19: torchvision-format VGG-19 weights for the perceptual term (else DIFFAV_VGG19_WEIGHTS;
+            without either the term is left out, with one log line).
+        seed: initialisation and batch order.
+        log_every / image_every / ckpt_every: steps between TensorBoard scalars, image grids and
+            checkpoints (a checkpoint is also written every ckpt_minutes and at the end).
+        threads: torch CPU threads (0: torch's default).
+    """
+
+    stage: str = "texture"
+    width: int = 16
+    n_down: int = 3
+    n_res: int = 6
+    norm: str = "instance"
+    critic_width: int = 32
+    critic_layers: int = 3
+    steps: int = 2000
+    max_minutes: float = 0.0
+    batch_size: int = 8
+    n_critic: int = 1
+    lr: float = 2e-4
+    betas: tuple[float, float] = (0.5, 0.9)
+    weights: LossWeights = field(default_factory=LossWeights)
+    vgg19: str | None = None
+    seed: int = 0
+    log_every: int = 10
+    image_every: int = 200
+    ckpt_every: int = 200
+    ckpt_minutes: float = 5.0
+    threads: int = 0
+
+    def generator_config(self) -> GeneratorConfig:
+        spec = SPECS[self.stage]
+        return GeneratorConfig(spec.in_channels, spec.out_channels, self.width, self.n_down, self.n_res, self.norm, spec.out_activation)
+
+    def critic_config(self) -> CriticConfig:
+        spec = SPECS[self.stage]
+        return CriticConfig(spec.in_channels, spec.out_channels, self.critic_width, self.critic_layers)
+
+    def network_dict(self) -> dict:
+        """The settings a checkpoint must share with a run that resumes it."""
+        return {"stage": self.stage, "generator": asdict(self.generator_config()), "critic": asdict(self.critic_config())}
+
+
+# ------------------------------------------------------------------------------ data
+
+def load_stage_data(data: str | Path, stage: str, progress: bool = True) -> dict[str, torch.Tensor]:
+    """Read every sample of a built dataset that ``stage`` needs into memory.
+
+    Returns tensors with a leading sample axis (N): partial_texture, visibility,
+    partial_segmentation, gt_* as in :class:`~diffav.data.dataset.CompletionDataset`. The
+    displacement stage keeps one sample per subject (its input, the full segmentation, does
+    not depend on the view).
+    """
+    from tqdm import tqdm
+
+    from diffav.data.dataset.torch_dataset import CompletionDataset
+
+    data = Path(data)
+    manifest = data / "manifest.jsonl" if data.is_dir() else data
+    if not manifest.is_file():
+        raise InputError(f"{manifest}: no dataset manifest (build one with 'diffav dataset build')")
+    ds = CompletionDataset(manifest)
+    need = {
+        "texture": ("partial_texture", "visibility", "gt_texture"),
+        "segmentation": ("partial_segmentation", "visibility", "gt_segmentation"),
+        "displacement": ("gt_segmentation", "gt_displacement"),
+    }[check_stage(stage).name]
+    index = list(range(len(ds)))
+    if stage == "displacement":
+        seen, index = set(), []
+        for i, s in enumerate(ds.samples):
+            if s.get("subject") not in seen:
+                seen.add(s.get("subject"))
+                index.append(i)
+    if not index:
+        raise InputError(f"{manifest}: the dataset has no samples")
+    cols: dict[str, list] = {k: [] for k in need}
+    for i in tqdm(index, desc=f"loading {stage} data", disable=not progress, leave=False):
+        item = ds[i]
+        for k in need:
+            if k not in item:
+                raise InputError(f"{manifest}: sample {i} ({ds.samples[i].get('subject')}) has no {k}; the {stage} stage needs ground truth")
+            cols[k].append(item[k])
+    out = {}
+    for k, v in cols.items():
+        t = torch.stack(v)
+        out[k] = t.half() if t.is_floating_point() else t
+    return out
+
+
+# ------------------------------------------------------------------------------ distributed
+
+@dataclass
+class Dist:
+    rank: int = 0
+    world: int = 1
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed() -> Dist:
+    """torchrun sets WORLD_SIZE/RANK; gloo on CPU, nccl on GPUs."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return Dist()
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return Dist(dist.get_rank(), dist.get_world_size())
+
+
+def _average_gradients(params, d: Dist) -> None:
+    if d.world <= 1:
+        return
+    import torch.distributed as dist
+
+    for p in params:
+        if p.grad is not None:
+            dist.all_reduce(p.grad)
+            p.grad /= d.world
+
+
+def _broadcast(module: torch.nn.Module, d: Dist) -> None:
+    if d.world <= 1:
+        return
+    import torch.distributed as dist
+
+    for t in module.state_dict().values():
+        dist.broadcast(t, 0)
+
+
+# ------------------------------------------------------------------------------ checkpoints
+
+def checkpoint_path(out: Path, stage: str) -> Path:
+    return out / "checkpoints" / stage / "last.pt"
+
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    from diffav.io.atomic import atomic_path
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
+
+
+def load_checkpoint(path: Path, cfg: TrainConfig) -> dict:
+    """A checkpoint written by this trainer for the same stage and networks (weights_only load).
+
+    Raises:
+        InputError: unreadable/corrupt file, another stage, or different network settings.
+    """
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for truncated or foreign files
+        raise InputError(f"{path}: corrupt or unreadable checkpoint ({' '.join(str(exc).split())[:120]}); delete it to start over") from None
+    if not isinstance(state, dict) or state.get("format") != CKPT_FORMAT:
+        raise InputError(f"{path}: not a diffav training checkpoint")
+    net = json.loads(state["network"])
+    if net.get("stage") != cfg.stage:
+        raise InputError(f"{path}: checkpoint of the {net.get('stage')} stage, but this run trains {cfg.stage}")
+    if net != json.loads(json.dumps(cfg.network_dict())):
+        raise InputError(f"{path}: checkpoint networks differ from this config ({net} vs {cfg.network_dict()}); use another --out or the same preset")
+    return state
+
+
+# ------------------------------------------------------------------------------ training
+
+def _grid(stage: str, cond: torch.Tensor, fake: torch.Tensor, real: torch.Tensor, n: int = 4) -> torch.Tensor:
+    """(3, 3 * R, n * R) image grid: input colours / output / target, for TensorBoard."""
+    k = min(n, fake.shape[0])
+    rows = [to_unit("texture", cond[:k, :3]), to_unit(stage, fake[:k]), to_unit(stage, real[:k])]
+    return torch.cat([torch.cat(list(r.clamp(0, 1)), -1) for r in rows], -2)
+
+
+def train_stage(cfg: TrainConfig, data: str | Path, out: str | Path, *, ctx: UVContext | None = None,
+                progress: bool = True, dataset: dict[str, torch.Tensor] | None = None) -> dict:
+    """Train (or resume) one stage. Returns the summary also written to ``OUT/<stage>.train.json``.
+
+    Args:
+        cfg: settings (see :class:`TrainConfig` and the presets in ``train/configs.py``).
+        data: a folder made by ``diffav dataset build`` (or its manifest.jsonl).
+        out: run folder; a checkpoint there for this stage is resumed.
+        ctx: UV context (default: the default body's at the dataset's resolution).
+        dataset: preloaded :func:`load_stage_data` output (tests).
+    """
+    from tqdm import tqdm
+
+    check_stage(cfg.stage)
+    d = init_distributed()
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    data_t = dataset if dataset is not None else load_stage_data(data, cfg.stage, progress and d.main)
+    n = next(iter(data_t.values())).shape[0]
+    res = int(next(iter(data_t.values())).shape[-1])
+    ctx = ctx if ctx is not None else body_context(res)
+    if ctx.resolution != res:
+        raise InputError(f"{data}: dataset is at {res}² UV but the context is {ctx.resolution}²")
+
+    torch.manual_seed(cfg.seed)
+    G, D = ResnetGenerator(cfg.generator_config()), PatchCritic(cfg.critic_config())
+    G.check_size(res, res)
+    opt_g = torch.optim.Adam(G.parameters(), cfg.lr, betas=cfg.betas)
+    opt_d = torch.optim.Adam(D.parameters(), cfg.lr, betas=cfg.betas)
+    step, elapsed_before = 0, 0.0
+    ckpt = checkpoint_path(out, cfg.stage)
+    if ckpt.is_file():
+        state = load_checkpoint(ckpt, cfg)
+        G.load_state_dict(state["G"])
+        D.load_state_dict(state["D"])
+        opt_g.load_state_dict(state["opt_g"])
+        opt_d.load_state_dict(state["opt_d"])
+        torch.set_rng_state(state["torch_rng"])
+        step, elapsed_before = int(state["step"]), float(state["elapsed"])
+        if d.main:
+            log.warning("resuming %s from step %d (%s)", cfg.stage, step, ckpt)
+    _broadcast(G, d)
+    _broadcast(D, d)
+
+    w = cfg.weights
+    perceptual = PerceptualLoss(cfg.vgg19) if (cfg.stage == "texture" and w.perceptual > 0) else None
+    if perceptual is not None and not perceptual.enabled:
+        perceptual = None
+    layout = ctx.layout_tensor()[None]
+    writer = _tensorboard(out / "tb" / cfg.stage) if d.main else None
+
+    t0 = time.perf_counter()
+    last_ckpt = t0
+    losses: dict[str, float] = {}
+    bar = tqdm(total=cfg.steps, initial=step, desc=f"train {cfg.stage}", disable=not (progress and d.main), dynamic_ncols=True)
+
+    def batch(k: int):
+        # Seeded by (seed, step, critic iteration, rank) alone: a resumed run draws the same
+        # batches as an uninterrupted one, and every process draws different ones.
+        g = torch.Generator().manual_seed(((cfg.seed * 1_000_003 + step) * 16 + k) * 4096 + d.rank)
+        idx = torch.randint(0, n, (cfg.batch_size,), generator=g)
+        b = {k: (v[idx].float() if v.is_floating_point() else v[idx]) for k, v in data_t.items()}
+        return stage_input(cfg.stage, b, ctx), stage_target(cfg.stage, b, ctx)
+
+    def checkpoint():
+        nonlocal last_ckpt
+        if not d.main:
+            return
+        save_checkpoint(ckpt, {
+            "format": CKPT_FORMAT, "network": json.dumps(cfg.network_dict()), "config": json.dumps(asdict(cfg)),
+            "step": step, "elapsed": elapsed_before + time.perf_counter() - t0,
+            "G": G.state_dict(), "D": D.state_dict(), "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(),
+            "torch_rng": torch.get_rng_state(),
+        })
+        export(step)
+        last_ckpt = time.perf_counter()
+
+    def export(at: int):
+        meta = {"steps": at, "wall_time_s": round(elapsed_before + time.perf_counter() - t0, 1), "data": str(data),
+                "samples": n, "uv_res": res, "processes": d.world, "config": asdict(cfg), "last_losses": losses}
+        StageModel(cfg.stage, res, G, meta).save(out / f"{cfg.stage}.safetensors")
+
+    stopped_early = False
+    try:
+        while step < cfg.steps:
+            if cfg.max_minutes and time.perf_counter() - t0 > cfg.max_minutes * 60:
+                stopped_early = True
+                break
+            G.train()
+            D.train()
+            for k in range(max(1, cfg.n_critic)):
+                cond, real = batch(k)
+                with torch.no_grad():
+                    fake = G(cond)
+                fake = layout * fake + (1 - layout) * real  # the critic judges the layout only
+                if w.gan > 0:
+                    rs, fs = D(cond, real), D(cond, fake)
+                    loss_d = wgan_critic_loss(rs, fs) + gradient_penalty(D, cond, real, fake, w.gp) + w.drift * (rs**2).mean()
+                    opt_d.zero_grad(set_to_none=True)
+                    loss_d.backward()
+                    _average_gradients(D.parameters(), d)
+                    opt_d.step()
+                    losses["critic"] = float(loss_d.detach())
+            fake_raw = G(cond)
+            fake = layout * fake_raw + (1 - layout) * real
+            terms = {"l1": l1_loss(fake_raw, real, layout)}
+            if w.gan > 0:
+                terms["gan"] = wgan_generator_loss(D(cond, fake))
+            if w.dssim > 0:
+                terms["dssim"] = dssim(to_unit(cfg.stage, fake), to_unit(cfg.stage, real))
+            if perceptual is not None:
+                terms["perceptual"] = perceptual(fake, real)
+            loss_g = sum(getattr(w, k) * v for k, v in terms.items())
+            opt_g.zero_grad(set_to_none=True)
+            loss_g.backward()
+            _average_gradients(G.parameters(), d)
+            opt_g.step()
+            step += 1
+            losses.update({k: float(v) for k, v in terms.items()})
+            losses["generator"] = float(loss_g)
+            if not all(math.isfinite(v) for v in losses.values()):
+                raise RuntimeError(f"training diverged at step {step}: {losses}")
+            bar.update(1)
+            if d.main:
+                bar.set_postfix({k: f"{v:.3g}" for k, v in losses.items()}, refresh=False)
+                if writer is not None and step % cfg.log_every == 0:
+                    for k, v in losses.items():
+                        writer.add_scalar(f"{cfg.stage}/{k}", v, step)
+                if writer is not None and step % cfg.image_every == 0:
+                    writer.add_image(f"{cfg.stage}/input_output_target", _grid(cfg.stage, cond, fake.detach(), real), step)
+            if step % cfg.ckpt_every == 0 or time.perf_counter() - last_ckpt > cfg.ckpt_minutes * 60:
+                checkpoint()
+    finally:
+        bar.close()
+        if writer is not None:
+            writer.flush()
+    checkpoint()
+    summary = {"stage": cfg.stage, "steps": step, "target_steps": cfg.steps, "stopped_by_time": stopped_early,
+               "wall_time_s": round(elapsed_before + time.perf_counter() - t0, 1), "samples": n, "uv_res": res,
+               "processes": d.world, "losses": losses, "config": asdict(cfg),
+               "perceptual": "on" if perceptual is not None else "off (no VGG-19 weights)" if cfg.stage == "texture" and w.perceptual > 0 else "not used"}
+    if d.main:
+        from diffav.io.atomic import write_json
+
+        write_json(out / f"{cfg.stage}.train.json", summary)
+    return summary
+
+
+def _tensorboard(folder: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        log.warning("TensorBoard logging is off: pip install tensorboard (or diffav[train])")
+        return None
+    return SummaryWriter(str(folder))
+
+
+def with_overrides(cfg: TrainConfig, **kw) -> TrainConfig:
+    """cfg with the given fields replaced; unknown names raise InputError."""
+    bad = [k for k in kw if k not in TrainConfig.__dataclass_fields__]
+    if bad:
+        raise InputError(f"unknown training setting(s): {', '.join(bad)}")
+    return replace(cfg, **kw)
