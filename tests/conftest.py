@@ -110,3 +110,16 @@ def write_tiny_models(folder, uv_res: int = 64, seed: int = 0):
 def tiny_models(tmp_path_factory):
     """Folder with untrained 64² models for all three stages (see :func:`write_tiny_models`)."""
     return write_tiny_models(tmp_path_factory.mktemp("tiny_models"))
+
+
+@pytest.fixture(scope="session")
+def completion_data(tmp_path_factory, backend):
+    """A tiny built dataset at 64² UV: 2 generated subjects x 2 corrupted frontal views."""
+    from diffav.cli.dataset_cmd import DatasetBuildConfig, run_dataset_build
+    from diffav.data.synth.generate import generate_scans
+
+    root = tmp_path_factory.mktemp("completion_data")
+    generate_scans(root / "scans", 2, seed=3, uv_res=64, texture_res=128, progress=False, preview=False)
+    run_dataset_build(DatasetBuildConfig(scans=str(root / "scans"), out=str(root / "ds"), res=64, uv_res=64, spp=4,
+                                         frontal=2, orbit=0, seg_views=0, corrupt=True, progress=False, contact_sheets=False))
+    return root / "ds"

@@ -11,8 +11,8 @@ from dataclasses import replace
 
 from diffav.completion.training import LossWeights, TrainConfig
 
-_TINY = dict(width=4, n_down=2, n_res=1, critic_width=8, critic_layers=2, steps=2, batch_size=2,
-             log_every=1, image_every=1, ckpt_every=1)
+_TINY = {"width": 4, "n_down": 2, "n_res": 1, "critic_width": 8, "critic_layers": 2, "steps": 2, "batch_size": 2,
+         "log_every": 1, "image_every": 1, "ckpt_every": 1}
 
 PRESETS: dict[str, TrainConfig] = {
     "texture": TrainConfig(stage="texture", weights=LossWeights(gan=1.0, l1=100.0, perceptual=10.0, dssim=50.0)),

@@ -15,11 +15,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # configs.py, when run as a script
 
-from configs import PRESETS, preset  # noqa: E402
+from configs import PRESETS, preset
 
-from diffav.completion.stages import STAGES  # noqa: E402
-from diffav.completion.training import train_stage, with_overrides  # noqa: E402
-from diffav.errors import InputError  # noqa: E402
+from diffav.completion.stages import STAGES
+from diffav.completion.training import train_stage, with_overrides
+from diffav.errors import InputError
 
 
 def parse_overrides(items: list[str]) -> dict:

@@ -123,11 +123,19 @@ COMMANDS = {
 NESTED = {
     "synth": {"scans": "diffav.cli.synth_cmd"},
     "dataset": {"build": "diffav.cli.dataset_cmd"},
+    "eval": {"completion": "diffav.cli.eval_cmd"},
+}
+# One-word commands with their own parser (argparse or tyro), imported only when used.
+MODULES = {
+    "train": "diffav.cli.train_cmd",
+    "complete": "diffav.cli.complete_cmd",
 }
 DESCRIPTION = (
     "diffav: 360-degree textured avatars in a body model's UV space, rendered with Mitsuba 3. "
     "More commands: 'diffav synth scans --help' (synthetic clothed subjects with exact ground "
-    "truth) and 'diffav dataset build --help' (training views and partial UV maps)."
+    "truth), 'diffav dataset build --help' (training views and partial UV maps), 'diffav train "
+    "--help' (the completion networks), 'diffav complete --help' (partial maps -> completed maps) "
+    "and 'diffav eval completion --help' (networks vs baselines on held-out subjects)."
 )
 
 
@@ -152,10 +160,14 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in NESTED:
         return _nested(argv)
+    if argv and argv[0] in MODULES:
+        import importlib
+
+        return importlib.import_module(MODULES[argv[0]]).main(argv[1:])
     if argv and argv[0] == "render":
         argv = ["render", *_mesh_option_to_positional(argv[1:])]
     subcommands = [Annotated[cls, tyro.conf.subcommand(name, description=cls.__doc__)] for name, (_, cls) in COMMANDS.items()]
-    cfg = parse(Union[tuple(subcommands)], argv, "diffav", description=DESCRIPTION)
+    cfg = parse(Union[tuple(subcommands)], argv, "diffav", description=DESCRIPTION)  # noqa: UP007 -- built at run time
     if isinstance(cfg, int):
         return cfg
     fn = next(f for f, cls in COMMANDS.values() if type(cfg) is cls)

@@ -56,8 +56,8 @@ def make_context(vertices, faces, uv, uv_faces, face_parts, resolution: int, lab
     mirror = reflection_maps(vertices, faces, uv, uv_faces, resolution, face_parts)
     return UVContext(
         resolution=int(resolution),
-        layout=np.asarray(raster.mask),
-        parts=part_map(raster, np.asarray(face_parts)),
+        layout=np.array(raster.mask),
+        parts=np.array(part_map(raster, np.asarray(face_parts))),
         mirror=mirror,
         palette=label_colors(len(labels)).astype(np.float32) / 255.0,
         labels=tuple(labels),

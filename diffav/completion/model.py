@@ -75,9 +75,8 @@ class StageModel:
             InputError: missing, truncated or corrupt file; not a diffav completion model; a
                 model of another stage; weights that do not fit the stored configuration.
         """
-        from safetensors import SafetensorError
+        from safetensors import SafetensorError, safe_open
         from safetensors.torch import load_file
-        from safetensors import safe_open
 
         path = Path(path)
         if not path.is_file():

@@ -24,12 +24,17 @@ import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from diffav.completion.context import UVContext, body_context
 from diffav.completion.model import StageModel
-from diffav.completion.stages import SPECS, check_stage, stage_input, stage_target, to_unit
+from diffav.completion.stages import (
+    SPECS,
+    check_stage,
+    stage_input,
+    stage_target,
+    to_unit,
+)
 from diffav.errors import InputError
 from diffav.nn import (
     CriticConfig,
@@ -230,7 +235,7 @@ def load_checkpoint(path: Path, cfg: TrainConfig) -> dict:
     """
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises several types for truncated or foreign files
+    except Exception as exc:  # noqa: BLE001 -- torch raises many types (EOFError, UnpicklingError, RuntimeError...) for bad files
         raise InputError(f"{path}: corrupt or unreadable checkpoint ({' '.join(str(exc).split())[:120]}); delete it to start over") from None
     if not isinstance(state, dict) or state.get("format") != CKPT_FORMAT:
         raise InputError(f"{path}: not a diffav training checkpoint")
