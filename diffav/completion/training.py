@@ -376,8 +376,8 @@ def train_stage(cfg: TrainConfig, data: str | Path, out: str | Path, *, ctx: UVC
             _average_gradients(G.parameters(), d)
             opt_g.step()
             step += 1
-            losses.update({k: float(v) for k, v in terms.items()})
-            losses["generator"] = float(loss_g)
+            losses.update({k: float(v.detach()) for k, v in terms.items()})
+            losses["generator"] = float(loss_g.detach())
             if not all(math.isfinite(v) for v in losses.values()):
                 raise RuntimeError(f"training diverged at step {step}: {losses}")
             bar.update(1)
@@ -395,7 +395,7 @@ def train_stage(cfg: TrainConfig, data: str | Path, out: str | Path, *, ctx: UVC
         if writer is not None:
             writer.flush()
     checkpoint()
-    summary = {"stage": cfg.stage, "steps": step, "target_steps": cfg.steps, "stopped_by_time": stopped_early,
+    summary = {"stage": cfg.stage, "data": str(data), "steps": step, "target_steps": cfg.steps, "stopped_by_time": stopped_early,
                "wall_time_s": round(elapsed_before + time.perf_counter() - t0, 1), "samples": n, "uv_res": res,
                "processes": d.world, "losses": losses, "config": asdict(cfg),
                "perceptual": "on" if perceptual is not None else "off (no VGG-19 weights)" if cfg.stage == "texture" and w.perceptual > 0 else "not used"}
