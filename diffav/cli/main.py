@@ -28,19 +28,25 @@ class RenderCommand(RenderJobConfig):
 
 @dataclass
 class DemoConfig:
-    """Render the default body in a procedural outfit on a turntable (the embedded default job).
+    """Photo -> avatar on a synthetic person: render its photo, complete texture, segmentation and displacement, export the avatar (GLB, OBJ), render a turntable, and check it against the photo and the ground truth.
 
     Attributes:
         out: output folder.
+        seed: seed of the synthetic subject (and of its photo's lighting and corruption).
+        models: folder holding texture/segmentation/displacement.safetensors; omit for the shipped models.
+        res: photo size, pixels.
         views: turntable frames.
-        res: image size, pixels.
-        spp: samples per pixel.
+        spp: path-tracing samples per pixel.
+        corrupt: corrupt the photo's exact IUV the way DensePose misaligns, before taking the partial maps.
     """
 
     out: str = "demo_out"
-    views: int = 24
+    seed: int = 0
+    models: str | None = None
     res: int = 384
+    views: int = 24
     spp: int = 32
+    corrupt: bool = True
 
 
 @dataclass
@@ -58,20 +64,10 @@ def _render(cfg: RenderJobConfig) -> int:
 
 
 def _demo(cfg: DemoConfig) -> int:
-    from diffav.render.job import format_summary, run_render
+    from diffav.avatar.demo import DemoSettings, format_summary, run_demo
 
-    job = RenderJobConfig(
-        mesh=None,
-        out=cfg.out,
-        rig="turntable",
-        views=cfg.views,
-        res=cfg.res,
-        spp=cfg.spp,
-        passes="rgb,uv,part,mask,depth,normal,segmentation",
-    )
-    summary = run_render(job)
-    print(format_summary(summary))
-    print(f"demo done: open {summary['outputs'].get('animation', cfg.out)} and {summary['outputs']['contact_sheet']}")
+    settings = DemoSettings(out=cfg.out, seed=cfg.seed, models=cfg.models, res=cfg.res, views=cfg.views, spp=cfg.spp, corrupt=cfg.corrupt)
+    print(format_summary(run_demo(settings), cfg.out))
     return 0
 
 
