@@ -1,0 +1,205 @@
+"""The avatar in motion: a turntable, reposing (into a pose file, or a procedural walk) and
+reshaping (phenotype changes), each a short GIF or MP4.
+
+Reposing and reshaping go through the body model: the avatar's clothing offsets live in the rest
+pose, so ``body(pose, shape, offsets)`` carries them along like skin. A new shape re-decodes the
+displacement map in that shape's own surface frames (the map is local, the offsets are not).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from diffav.errors import InputError
+
+REPOSE_FRAMES = 16
+RESHAPE_FRAMES = 16
+
+
+def parse_reshape(spec: str) -> dict[str, float]:
+    """``'weight=0.9,height=0.3'`` -> {phenotype: target in [0, 1]}."""
+    from diffav.body.anny_body import PHENOTYPES
+
+    out = {}
+    for item in spec.split(","):
+        if not item.strip():
+            continue
+        name, _, value = item.partition("=")
+        name = name.strip()
+        if name not in PHENOTYPES:
+            raise InputError(f"--reshape: unknown phenotype {name!r}; choose from {', '.join(PHENOTYPES)}")
+        try:
+            v = float(value)
+        except ValueError:
+            raise InputError(f"--reshape: {item.strip()!r} needs a number in [0, 1] (NAME=VALUE)") from None
+        if not 0.0 <= v <= 1.0:
+            raise InputError(f"--reshape: {name} must be in [0, 1], got {v}")
+        out[name] = v
+    if not out:
+        raise InputError("--reshape: give at least one NAME=VALUE, e.g. weight=0.8")
+    return out
+
+
+def load_pose_frames(path: str | Path, num_joints: int | None) -> np.ndarray:
+    """(N, J, 3) poses from a JSON with ``pose`` (one pose, e.g. a ``fit.json``) or ``frames``
+    (a list of poses), Anny axis-angle per bone."""
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: pose file not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: not a readable pose JSON ({exc})") from None
+    frames = d.get("frames") if isinstance(d, dict) else None
+    if frames is None and isinstance(d, dict) and "pose" in d:
+        frames = [d["pose"]]
+    if frames is None:
+        raise InputError(f"{path}: a pose JSON needs 'pose' (J x 3 axis-angle, as in fit.json) or 'frames' (a list of them)")
+    try:
+        a = np.asarray(frames, np.float32)
+    except (TypeError, ValueError):
+        raise InputError(f"{path}: poses must be lists of (x, y, z) axis-angle rows") from None
+    j = num_joints or (a.shape[1] if a.ndim == 3 else 0)
+    if a.ndim != 3 or a.shape[1:] != (j, 3) or not len(a) or not np.isfinite(a).all():
+        raise InputError(f"{path}: poses must be (N, {j or 'J'}, 3) finite axis-angle values, got shape {a.shape}")
+    return a
+
+
+def walk_cycle(body, base_pose: np.ndarray, frames: int = REPOSE_FRAMES) -> np.ndarray:
+    """(N, J, 3) a procedural walk in place from ``base_pose`` (its global orientation kept):
+    hips swing, knees bend on the forward swing, arms swing against the legs."""
+    from diffav.data.synth.subject import PoseBuilder
+
+    out = []
+    for i in range(frames):
+        ph = 2 * math.pi * i / frames
+        pb = PoseBuilder(body.bone_names, {})
+        pb.pose = base_pose.astype(np.float64).copy()
+        for side, s in (("L", 1.0), ("R", -1.0)):
+            swing = s * math.sin(ph)
+            pb.rotate(f"upperleg01.{side}", (1, 0, 0), -0.45 * swing)
+            pb.rotate(f"lowerleg01.{side}", (1, 0, 0), 0.6 * max(0.0, math.sin(ph * s + 0.6 * s)) + 0.05)
+            pb.rotate(f"upperarm01.{side}", (1, 0, 0), 0.4 * swing)
+        out.append(pb.pose.astype(np.float32))
+    return np.stack(out)
+
+
+def _blend(a: np.ndarray, b: np.ndarray, frames: int) -> np.ndarray:
+    """There and back: (frames, ...) from a to b and back to a, eased."""
+    w = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(frames) / frames)
+    return np.stack([(1 - x) * a + x * b for x in w])
+
+
+class AvatarFilm:
+    """Renders the avatar mesh with changing vertices from fixed cameras under even light."""
+
+    def __init__(self, avatar, res: int, spp: int, cameras=None):
+        from diffav.avatar.assemble import avatar_render_mesh
+        from diffav.avatar.rerender import lit_scene
+        from diffav.data.dataset.views import framing
+        from diffav.photo.pipeline import flat_appearance
+        from diffav.render.camera import orbit_camera
+
+        self.mesh, self.split = avatar_render_mesh(avatar)
+        lo, hi = avatar.vertices.min(0), avatar.vertices.max(0)
+        self.rig = replace(framing(lo - 0.15, hi + 0.15, fov=40.0), elevation=0.1)
+        self.cameras = cameras or [orbit_camera(0.0, res, res, self.rig, "front")]
+        grey = np.full((4, 4, 3), 0.75, np.float32)
+        self.lit = lit_scene([self.mesh], self.cameras[0], flat_appearance(grey, np.zeros((4, 4), bool)), spp)
+        self.spp = spp
+
+    def set_vertices(self, vertices: np.ndarray) -> None:
+        rs = self.lit.scene
+        rs.params[f"{self.mesh.name}.vertex_positions"] = rs.mi.Float(np.ascontiguousarray(vertices[self.split.vertex_index], np.float32).ravel())
+        rs.params.update()
+
+    def frame(self, camera, seed: int = 0) -> np.ndarray:
+        from diffav.avatar.rerender import render_view
+        from diffav.io.images import linear_to_srgb8
+
+        return linear_to_srgb8(render_view(self.lit, camera, self.spp, seed).rgb)
+
+
+def turntable(avatar, views: int, res: int, spp: int) -> list[np.ndarray]:
+    """``views`` frames of a full turn, starting at the avatar's front, slightly from above."""
+    from diffav.render.camera import orbit_camera
+
+    film = AvatarFilm(avatar, res, spp)
+    yaw0 = _yaw(avatar.pose[0])
+    cams = [orbit_camera(yaw0 + 2 * math.pi * i / views, res, res, replace(film.rig, elevation=0.15), f"turntable_{i:03d}") for i in range(views)]
+    return [film.frame(c, seed=i) for i, c in enumerate(cams)]
+
+
+def _yaw(root_rotvec) -> float:
+    """Yaw (about +Y) of a global orientation: where the body's front (+Z) points."""
+    import roma
+
+    R = roma.rotvec_to_rotmat(torch.as_tensor(np.asarray(root_rotvec, np.float64))).numpy()
+    f = R @ np.array([0.0, 0.0, 1.0])
+    return math.atan2(f[0], f[2])
+
+
+@torch.no_grad()
+def posed_vertices(body, avatar, poses: np.ndarray, shapes: np.ndarray | None = None) -> list[np.ndarray]:
+    """Avatar vertices for each pose (N, J, 3) (and shape (N, S); the avatar's when None)."""
+    from diffav.uv.displacement import decode_displacement
+
+    faces, uv, uvf = body.faces.cpu().numpy(), body.uv.cpu().numpy(), body.uv_faces.cpu().numpy()
+    out = []
+    disp = torch.from_numpy(avatar.displacement)
+    for i, pose in enumerate(poses):
+        shape = torch.from_numpy((shapes[i] if shapes is not None else avatar.shape).astype(np.float32))[None].to(body.dtype)
+        offsets = torch.from_numpy(avatar.offsets)[None].to(body.dtype)
+        if shapes is not None:
+            bare = body(shape=shape).rest_vertices[0]
+            offsets = decode_displacement(disp.to(bare.dtype), bare, faces, uv, uvf)[None]
+        v = body(pose=torch.from_numpy(pose)[None].to(body.dtype), shape=shape, offsets=offsets).vertices[0]
+        out.append(v.cpu().numpy().astype(np.float32))
+    return out
+
+
+def film_frames(avatar, vertex_list: list[np.ndarray], res: int, spp: int) -> list[np.ndarray]:
+    from diffav.render.camera import orbit_camera
+
+    film = AvatarFilm(avatar, res, spp)
+    yaw0 = _yaw(avatar.pose[0])
+    cam = orbit_camera(yaw0 + math.radians(25.0), res, res, film.rig, "film")
+    frames = []
+    for i, v in enumerate(vertex_list):
+        film.set_vertices(v)
+        frames.append(film.frame(cam, seed=i))
+    return frames
+
+
+def animations(out: Path, body, avatar, cfg) -> dict[str, Path]:
+    """Write the turntable and, when asked for, the reposing and reshaping animations."""
+    from diffav.render.outputs import write_animation
+
+    ext = f".{cfg.animation}"
+    paths = {}
+    if cfg.views > 0:
+        paths["turntable"] = write_animation(out / f"turntable{ext}", turntable(avatar, cfg.views, cfg.turntable_res, cfg.spp), fps=12)
+    if cfg.repose:
+        if cfg.repose == "walk":
+            poses = walk_cycle(body, avatar.pose)
+        else:
+            target = load_pose_frames(cfg.repose, body.num_joints)
+            poses = _blend(avatar.pose, target[0], REPOSE_FRAMES) if len(target) == 1 else target
+        verts = posed_vertices(body, avatar, poses)
+        paths["repose"] = write_animation(out / f"repose{ext}", film_frames(avatar, verts, cfg.turntable_res, cfg.spp), fps=8)
+    if cfg.reshape:
+        from diffav.body.anny_body import PHENOTYPES
+
+        target = avatar.shape.copy()
+        for k, v in parse_reshape(cfg.reshape).items():
+            target[PHENOTYPES.index(k)] = v
+        shapes = _blend(avatar.shape, target, RESHAPE_FRAMES)
+        verts = posed_vertices(body, avatar, np.repeat(avatar.pose[None], RESHAPE_FRAMES, 0), shapes)
+        paths["reshape"] = write_animation(out / f"reshape{ext}", film_frames(avatar, verts, cfg.turntable_res, cfg.spp), fps=8)
+    return paths

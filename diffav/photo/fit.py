@@ -1,0 +1,334 @@
+"""Fit the body and the camera to a photo: first to the 2D keypoints (camera, then pose and
+shape, under the priors of :mod:`diffav.photo.prior`), then to the person mask through Mitsuba's
+differentiable silhouette (:class:`~diffav.render.bridge.DiffRenderer`), keypoints and priors
+still on.
+
+Focal length is not fitted: from one photo it trades off against depth and body height; it is
+the EXIF value or a stated default (see :func:`diffav.photo.inputs.default_focal_px`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from diffav.photo.prior import FitState, PoseSpace
+
+log = logging.getLogger(__name__)
+
+# Height of Anny's average body (metres) and its shoulder-to-hip distance, for the depth guess.
+BODY_HEIGHT = 1.62
+TORSO_LENGTH = 0.48
+
+
+@dataclass
+class FitConfig:
+    """How hard the fit works.
+
+    Attributes:
+        camera_iters: keypoint iterations on the camera and global orientation alone.
+        keypoint_iters: keypoint iterations on everything.
+        silhouette_iters: differentiable-silhouette iterations (0: keypoints only).
+        silhouette_res: long side of the silhouette renders, pixels.
+        spp: samples per pixel of the silhouette renders.
+        keypoint_sigma: keypoint noise, as a fraction of the person's height in pixels.
+        silhouette_weight: weight of the silhouette term (mean squared mask error over the
+            person's area) against the keypoint term.
+        prior_weight: weight of the pose, shape and camera priors.
+        lr: Adam step size.
+    """
+
+    camera_iters: int = 60
+    keypoint_iters: int = 200
+    silhouette_iters: int = 40
+    silhouette_res: int = 160
+    spp: int = 2
+    keypoint_sigma: float = 0.01
+    silhouette_weight: float = 3.0
+    prior_weight: float = 0.05
+    lr: float = 0.03
+
+
+@dataclass
+class BodyFit:
+    """A fitted body and camera (working resolution of the photo).
+
+    Attributes:
+        pose: (J, 3) float32 axis-angle (Anny axes; ``pose[0]`` the world global orientation).
+        shape: (S,) float32 phenotypes. camera: the photo's :class:`~diffav.render.camera.Camera`
+            (OpenCV; it sees the body posed at the world origin, no translation).
+        vertices: (V, 3) float32 the fitted body, world frame. joints: (K, 3) its keypoints.
+        metrics: keypoint error (pixels, mean over confident keypoints) and silhouette IoU,
+            before (after the keypoint stages) and after the silhouette stage.
+        seconds: per stage.
+    """
+
+    pose: np.ndarray
+    shape: np.ndarray
+    camera: object
+    vertices: np.ndarray
+    joints: np.ndarray
+    metrics: dict = field(default_factory=dict)
+    seconds: dict = field(default_factory=dict)
+    state: FitState | None = None
+
+
+def project(points: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """(N, 3) world points -> (N, 2) pixels (OpenCV), through x ~ K (R X + t)."""
+    pc = points @ R.T + t
+    z = pc[:, 2:3].clamp(min=1e-3)
+    return pc[:, :2] / z * torch.stack([K[0, 0], K[1, 1]]) + torch.stack([K[0, 2], K[1, 2]])
+
+
+def _gmof(sq: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Geman-McClure of squared residuals: quadratic near 0, bounded for outliers."""
+    s2 = sigma * sigma
+    return s2 * sq / (s2 + sq)
+
+
+def person_height_px(mask: np.ndarray | None, keypoints: np.ndarray) -> float:
+    """The person's height in pixels: the mask's rows, else the keypoints' box."""
+    if mask is not None and mask.any():
+        ys = np.nonzero(mask.any(1))[0]
+        return float(ys.max() - ys.min() + 1)
+    sel = keypoints[:, 2] > 0.1
+    return float(np.ptp(keypoints[sel, 1])) * 1.15
+
+
+def initial_state(body, keypoints: np.ndarray, K: np.ndarray, mask: np.ndarray | None, cut_off: list[str]) -> FitState:
+    """Yaw from the shoulders' order (the person's left on the image's right: facing the
+    camera), depth from the person's height (or torso, when cut off), position from the hips."""
+    names = body.joint_names
+    kp = keypoints
+    f = float(K[0, 0])
+
+    def seen(*ns):
+        return all(kp[names.index(n), 2] > 0.1 for n in ns)
+
+    def xy(n):
+        return kp[names.index(n), :2].astype(np.float64)
+
+    yaw = 0.0
+    if seen("left_shoulder", "right_shoulder"):
+        yaw = 0.0 if xy("left_shoulder")[0] >= xy("right_shoulder")[0] else math.pi
+    elif seen("left_hip", "right_hip"):
+        yaw = 0.0 if xy("left_hip")[0] >= xy("right_hip")[0] else math.pi
+    depth = None
+    if mask is not None and not ({"top", "bottom"} & set(cut_off)):
+        depth = f * BODY_HEIGHT / max(person_height_px(mask, kp), 1.0)
+    elif seen("left_shoulder", "right_shoulder", "left_hip", "right_hip"):
+        torso = np.linalg.norm((xy("left_shoulder") + xy("right_shoulder")) / 2 - (xy("left_hip") + xy("right_hip")) / 2)
+        depth = f * TORSO_LENGTH / max(torso, 1.0)
+    if depth is None:
+        depth = f * BODY_HEIGHT / max(person_height_px(None, kp), 1.0)
+    if seen("left_hip", "right_hip"):
+        centre = (xy("left_hip") + xy("right_hip")) / 2
+    else:
+        centre = kp[kp[:, 2] > 0.1, :2].mean(0)
+    ab = ((centre[0] - K[0, 2]) / f, (centre[1] - K[1, 2]) / K[1, 1])
+    return FitState.initial(body.shape_dim, yaw, ab, float(np.clip(depth, 0.3, 100.0)), dtype=body.dtype)
+
+
+class _Objective:
+    """Keypoint, prior and (optionally) silhouette terms of one photo."""
+
+    def __init__(self, body, space: PoseSpace, keypoints: np.ndarray, K: np.ndarray, height_px: float, cfg: FitConfig):
+        self.body, self.space, self.cfg = body, space, cfg
+        dt = body.dtype
+        self.kp = torch.as_tensor(keypoints[:, :2], dtype=dt)
+        self.conf = torch.as_tensor(keypoints[:, 2], dtype=dt)
+        self.K = torch.as_tensor(K, dtype=dt)
+        self.height = float(height_px)
+
+    def forward(self, st: FitState, offsets=None):
+        pose, shape = self.space.pose(st), self.space.shape(st)
+        out = self.body(pose=pose, shape=shape, offsets=offsets)
+        R, t = self.space.camera_rt(st)
+        return out, R, t
+
+    def keypoint_term(self, joints: torch.Tensor, R, t) -> torch.Tensor:
+        px = project(joints, self.K, R, t)
+        sq = ((px - self.kp) / self.height).pow(2).sum(-1)
+        return (self.conf * _gmof(sq, 0.1)).sum() / self.conf.sum().clamp(min=1e-6) / self.cfg.keypoint_sigma**2
+
+    def prior_term(self, st: FitState, with_pose: bool = True) -> torch.Tensor:
+        p = self.space.prior(st)
+        total = p["camera"] + p["limits"]
+        if with_pose:
+            total = total + p["pose"] + p["shape"]
+        return self.cfg.prior_weight * total
+
+    def keypoint_error_px(self, joints: torch.Tensor, R, t) -> float:
+        with torch.no_grad():
+            err = (project(joints, self.K, R, t) - self.kp).norm(dim=-1)
+            sel = self.conf > 0.1
+            return float(err[sel].mean()) if sel.any() else float("nan")
+
+
+def _adam(params, lr: float):
+    return torch.optim.Adam(params, lr=lr)
+
+
+def camera_of(space: PoseSpace, st: FitState, K: np.ndarray, width: int, height: int):
+    from diffav.render.camera import Camera
+
+    with torch.no_grad():
+        R, t = space.camera_rt(st)
+    return Camera(K, R.double().numpy(), t.double().numpy(), width, height, "photo")
+
+
+def fit_keypoints(obj: _Objective, st: FitState, cfg: FitConfig) -> FitState:
+    """The camera and global orientation alone, then everything, to the keypoints."""
+    st.requires_grad_(False)
+    groups = st.groups()
+    for p in groups["camera"]:
+        p.requires_grad_(True)
+    opt = _adam(groups["camera"], cfg.lr)
+    for _ in range(cfg.camera_iters):
+        opt.zero_grad()
+        out, R, t = obj.forward(st)
+        loss = obj.keypoint_term(out.joints[0], R, t) + obj.prior_term(st, with_pose=False)
+        loss.backward()
+        opt.step()
+    st.requires_grad_(True)
+    opt = _adam([p for g in groups.values() for p in g], cfg.lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(cfg.keypoint_iters, 1), eta_min=cfg.lr * 0.1)
+    for _ in range(cfg.keypoint_iters):
+        opt.zero_grad()
+        out, R, t = obj.forward(st)
+        loss = obj.keypoint_term(out.joints[0], R, t) + obj.prior_term(st)
+        loss.backward()
+        opt.step()
+        sched.step()
+    return st
+
+
+class SilhouetteTarget:
+    """The person mask at the silhouette renders' size, and a renderer for the body there."""
+
+    def __init__(self, body, mask: np.ndarray, K: np.ndarray, res: int, spp: int):
+        import cv2
+
+        from diffav.render.bridge import DiffRenderConfig, DiffRenderer
+        from diffav.render.camera import Camera
+        from diffav.render.mesh import body_render_mesh
+
+        h, w = mask.shape
+        s = res / max(h, w)
+        sw, sh = max(8, round(w * s)), max(8, round(h * s))
+        self.target = torch.from_numpy(cv2.resize(mask.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA))[..., None]
+        # The renderer's camera is fixed (OpenCV R0 at the origin); the fit's camera motion is
+        # applied to the vertices instead, so it gets gradients through torch.
+        R0 = np.diag([1.0, -1.0, -1.0])
+        cam = Camera(K, R0, np.zeros(3), w, h, "photo").resized(sw, sh)
+        cam.K[1, 1] = cam.K[0, 0]  # rounding the size leaves fx, fy a hair apart
+        with torch.no_grad():
+            v = body().vertices[0].cpu().numpy()
+        mesh, self.split = body_render_mesh(v, body.faces.cpu().numpy(), body.uv.cpu().numpy(), body.uv_faces.cpu().numpy(), name="fitbody")
+        self.renderer = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=spp, mode="silhouette"))
+        self.index = torch.from_numpy(self.split.vertex_index)
+        self.R0 = torch.from_numpy(R0)
+        self.area = float(self.target.sum().clamp(min=1.0))
+
+    def render(self, vertices: torch.Tensor, R: torch.Tensor, t: torch.Tensor, seed: int = 0) -> torch.Tensor:
+        """(h, w, 1) silhouette of world vertices (V, 3) seen by camera (R, t)."""
+        pc = vertices @ R.T + t
+        fixed = pc @ self.R0.to(pc.dtype)  # R0^T p (R0 is symmetric): the fixed camera sees pc
+        return self.renderer(fixed[self.index].float(), seed=seed)
+
+    def loss(self, sil: torch.Tensor) -> torch.Tensor:
+        return (sil - self.target).pow(2).sum() / self.area
+
+    def iou(self, sil: torch.Tensor) -> float:
+        a, b = sil.detach() > 0.5, self.target > 0.5
+        return float((a & b).sum()) / max(float((a | b).sum()), 1.0)
+
+
+def fit_silhouette(obj: _Objective, st: FitState, target: SilhouetteTarget, cfg: FitConfig) -> tuple[FitState, list[float]]:
+    """Everything against silhouette + keypoints + priors; returns the state and the loss curve."""
+    st.requires_grad_(True)
+    groups = st.groups()
+    opt = torch.optim.Adam([{"params": groups["camera"], "lr": cfg.lr * 0.3}, {"params": groups["pose"] + groups["shape"], "lr": cfg.lr * 0.5}])
+    curve = []
+    best, best_loss = st.detached(), float("inf")
+    for i in range(cfg.silhouette_iters):
+        opt.zero_grad()
+        out, R, t = obj.forward(st)
+        sil = target.render(out.vertices[0], R, t, seed=i)
+        sil_loss = target.loss(sil)
+        loss = cfg.silhouette_weight * sil_loss * 100.0 + obj.keypoint_term(out.joints[0], R, t) + obj.prior_term(st)
+        loss.backward()
+        value = float(loss)
+        curve.append(value)
+        if value < best_loss:  # the state rendered this iteration; noisy renders make the last one no better
+            best, best_loss = st.detached(), value
+        opt.step()
+    return best, curve
+
+
+def surface_iou(vertices: np.ndarray, body, camera, mask: np.ndarray) -> float:
+    """IoU of the body's exact silhouette (one ray per pixel) with the mask, at the mask's size."""
+    m = body_surface(vertices, body, camera).mask
+    return float((m & mask).sum()) / max(float((m | mask).sum()), 1.0)
+
+
+def body_surface(vertices: np.ndarray, body, camera, label_map=None, texture=None):
+    """The exact surface passes of the body (vertices (V, 3)) seen by ``camera``."""
+    from diffav.render.mesh import body_render_mesh
+    from diffav.render.passes import render_surface
+    from diffav.render.scene import RenderScene, RenderSettings, load_preset
+
+    mesh, _ = body_render_mesh(vertices, body.faces.cpu().numpy(), body.uv.cpu().numpy(), body.uv_faces.cpu().numpy(),
+                               texture=texture, face_parts=body.face_part_labels().cpu().numpy(), label_map=label_map, name="body")
+    rs = RenderScene([mesh], camera, load_preset("plain"), RenderSettings(spp=1))
+    return render_surface(rs)
+
+
+def fit_body(body, keypoints: np.ndarray, K: np.ndarray, width: int, height: int, mask: np.ndarray | None = None,
+             cut_off: list[str] | None = None, cfg: FitConfig | None = None) -> BodyFit:
+    """Fit pose, shape and camera to the keypoints (and the mask).
+
+    Args:
+        body: the Anny body (its keypoints in :data:`diffav.photo.inputs.KEYPOINT_NAMES` order).
+        keypoints: (K, 3) x, y (pixels), confidence. K: (3, 3) intrinsics. width, height: pixels.
+        mask: (H, W) bool person mask, or None (keypoints only).
+        cut_off: image borders the person runs into (the depth guess avoids them).
+    """
+    cfg = cfg or FitConfig()
+    seconds = {}
+    t0 = time.perf_counter()
+    space = PoseSpace(body)
+    height_px = person_height_px(mask, keypoints)
+    obj = _Objective(body, space, keypoints, K, height_px, cfg)
+    st = initial_state(body, keypoints, K, mask, cut_off or [])
+    st = fit_keypoints(obj, st, cfg)
+    seconds["keypoints"] = round(time.perf_counter() - t0, 3)
+    metrics: dict = {}
+    with torch.no_grad():
+        out, R, t = obj.forward(st)
+    metrics["keypoint_error_px"] = {"keypoints": obj.keypoint_error_px(out.joints[0], R, t)}
+    if mask is not None:
+        cam = camera_of(space, st, K, width, height)
+        metrics["silhouette_iou"] = {"keypoints": surface_iou(out.vertices[0].numpy(), body, cam, mask)}
+    if mask is not None and cfg.silhouette_iters > 0:
+        t1 = time.perf_counter()
+        target = SilhouetteTarget(body, mask, K, cfg.silhouette_res, cfg.spp)
+        st, curve = fit_silhouette(obj, st, target, cfg)
+        seconds["silhouette"] = round(time.perf_counter() - t1, 3)
+        metrics["silhouette_loss"] = {"first": curve[0], "last": curve[-1]}
+        with torch.no_grad():
+            out, R, t = obj.forward(st)
+        metrics["keypoint_error_px"]["silhouette"] = obj.keypoint_error_px(out.joints[0], R, t)
+        cam = camera_of(space, st, K, width, height)
+        metrics["silhouette_iou"]["silhouette"] = surface_iou(out.vertices[0].numpy(), body, cam, mask)
+    with torch.no_grad():
+        out, R, t = obj.forward(st)
+        pose = space.pose(st)[0].float().numpy()
+        shape = space.shape(st)[0].float().numpy()
+    cam = camera_of(space, st, K, width, height)
+    return BodyFit(pose, shape, cam, out.vertices[0].float().numpy(), out.joints[0].float().numpy(), metrics, seconds, st.detached())

@@ -1,0 +1,395 @@
+"""The photo -> avatar job behind ``diffav avatar``.
+
+Stages: read the photo and find the person (user mask / keypoints first, MediaPipe for what is
+missing); fit body and camera (keypoints, then the differentiable silhouette); take the partial
+UV maps through the fitted body; label the garments (``--labels``, else the garment parser, else
+the body's part prior); complete the maps with the shipped networks; assemble the avatar (fitted
+shape and pose, decoded clothing offsets, completed texture); optionally refine the visible
+texture and the camera against the photo; export; re-render from the photo's camera and
+compare; turntable, reposing and reshaping animations; the report.
+
+Output folder::
+
+    avatar.glb  avatar.obj avatar.mtl avatar.png   the avatar (fitted pose; fit.json's camera sees it)
+    texture.png segmentation.png displacement.exr  the completed maps at the models' UV resolution
+    partial_texture.png                            what the completion saw of the photo
+    fit.json                                       camera (OpenCV), pose, shape, keypoints, fit metrics
+    turntable.gif [repose.gif reshape.gif]         animations
+    report.json report.png                         metrics and timings; the visual summary
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from diffav.errors import InputError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class PhotoAvatarConfig:
+    """Build a textured, animatable avatar from one photo of a person.
+
+    Attributes:
+        photo: the photo (JPEG or PNG, RGBA too: a real cut-out's alpha serves as the mask).
+        out: output folder.
+        mask: person mask, an image of the photo's size (white: the person). Wins over MediaPipe.
+        keypoints: 2D keypoint JSON (OpenPose BODY_25/COCO-18 'people', or COCO-17). Wins over MediaPipe.
+        labels: garment label image of the photo's size (0 background, 1 skin, 2 face, 3 hair,
+            4 upper, 5 lower, 6 shoes). Wins over the garment parser.
+        models: folder of the completion models; None: the shipped ones.
+        parser: garment parser weights (.safetensors); None: the shipped one, if any.
+        focal_px: focal length in pixels of the original photo; None: EXIF, else focal_35mm.
+        focal_35mm: 35 mm-equivalent focal length used when the photo has no EXIF focal.
+        max_side: the job works on the photo scaled to at most this many pixels.
+        refine: optimise the visible texels and a small camera/pose correction against the photo.
+        refine_iters: refinement iterations.
+        keypoint_iters: keypoint-fit iterations (pose, shape, camera).
+        silhouette_iters: differentiable-silhouette iterations (0: keypoints only).
+        silhouette_res: long side of the silhouette renders, pixels.
+        texture_size: side of the exported texture, texels.
+        views: turntable frames (0: none).
+        turntable_res: size of the turntable frames and the report's novel views, pixels.
+        spp: path-tracing samples per pixel of the re-render and the animations.
+        repose: animate the avatar into a pose file (fit.json, or JSON with 'pose' or 'frames'),
+            or 'walk' (a procedural walk cycle); None: no reposing animation.
+        reshape: phenotype changes to animate, e.g. 'weight=0.9,height=0.3'; None: none.
+        animation: animation format: gif or mp4 (mp4 needs diffav[video]).
+        progress: show a progress bar.
+    """
+
+    photo: str = ""
+    out: str = "avatar_out"
+    mask: str | None = None
+    keypoints: str | None = None
+    labels: str | None = None
+    models: str | None = None
+    parser: str | None = None
+    focal_px: float | None = None
+    focal_35mm: float = 50.0
+    max_side: int = 1024
+    refine: bool = False
+    refine_iters: int = 40
+    keypoint_iters: int = 200
+    silhouette_iters: int = 40
+    silhouette_res: int = 160
+    texture_size: int = 512
+    views: int = 24
+    turntable_res: int = 256
+    spp: int = 16
+    repose: str | None = None
+    reshape: str | None = None
+    animation: str = "gif"
+    progress: bool = True
+
+    def validate(self) -> PhotoAvatarConfig:
+        if not self.photo:
+            raise InputError("give the photo: diffav avatar PHOTO --out DIR")
+        for name in ("max_side", "texture_size", "turntable_res", "spp", "silhouette_res"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+                raise InputError(f"--{name.replace('_', '-')} must be a positive integer, got {v!r}")
+        for name in ("refine_iters", "keypoint_iters", "silhouette_iters", "views"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise InputError(f"--{name.replace('_', '-')} must be a non-negative integer, got {v!r}")
+        if self.max_side < 128:
+            raise InputError(f"--max-side must be at least 128 pixels, got {self.max_side}")
+        if self.focal_px is not None and not (math.isfinite(self.focal_px) and self.focal_px > 0):
+            raise InputError(f"--focal-px must be a positive number, got {self.focal_px}")
+        if not (math.isfinite(self.focal_35mm) and 5.0 <= self.focal_35mm <= 2000.0):
+            raise InputError(f"--focal-35mm must be in [5, 2000] mm, got {self.focal_35mm}")
+        if self.animation not in ("gif", "mp4"):
+            raise InputError(f"--animation must be gif or mp4, got {self.animation!r}")
+        return self
+
+
+class Stages:
+    """Times the stages and moves a progress bar."""
+
+    def __init__(self, progress: bool, total: int):
+        from tqdm import tqdm
+
+        self.seconds: dict[str, float] = {}
+        self.bar = tqdm(total=total, desc="avatar", unit="stage", disable=not progress)
+
+    def run(self, name: str, fn, *args, **kwargs):
+        self.bar.set_postfix_str(name)
+        t0 = time.perf_counter()
+        result = fn(*args, **kwargs)
+        self.seconds[name] = round(self.seconds.get(name, 0.0) + time.perf_counter() - t0, 3)
+        self.bar.update(1)
+        return result
+
+    def close(self):
+        self.bar.close()
+
+
+# ------------------------------------------------------------------------------ stages
+
+
+def gather_evidence(photo, cfg: PhotoAvatarConfig):
+    """Mask, keypoints and labels: the user's files first, the photo's alpha next, MediaPipe
+    for whatever is still missing."""
+    from diffav.photo.detect import detect_person, mediapipe_available
+    from diffav.photo.inputs import PersonEvidence, check_person, largest_person, load_keypoints, load_labels, load_mask
+
+    warnings: list[str] = []
+    sources: dict[str, str] = {}
+    mask = kp = None
+    if cfg.mask:
+        mask, sources["mask"] = load_mask(cfg.mask, photo), "user"
+    elif photo.alpha is not None:
+        mask, sources["mask"] = photo.alpha > 0.5, "alpha"
+    if cfg.keypoints:
+        kp, w = load_keypoints(cfg.keypoints, photo)
+        warnings += w
+        sources["keypoints"] = "user"
+    if mask is None or kp is None:
+        need = " and ".join(n for n, v in (("a person mask", mask), ("keypoints", kp)) if v is None)
+        if not mediapipe_available():
+            from diffav.errors import MissingDependencyError
+
+            raise MissingDependencyError(
+                f"{photo.path}: finding {need} needs MediaPipe: pip install 'diffav[photo]' (mediapipe==0.10.14), "
+                f"or give --mask and --keypoints"
+            )
+        det = detect_person(photo.srgb8, need)
+        if not det.found and kp is None:
+            raise InputError(f"{photo.path}: no person found (MediaPipe found no body in the photo)")
+        if kp is None:
+            kp, sources["keypoints"] = det.keypoints, "mediapipe"
+        if mask is None:
+            mask, sources["mask"] = det.mask, "mediapipe"
+    mask, w = largest_person(mask, kp, photo.scale)
+    warnings += w
+    cut = check_person(mask, kp, photo)
+    if cut:
+        warnings.append(f"{photo.path}: the person is cut off by the frame ({', '.join(cut)}); going on, the missing parts come from the completion")
+    labels = None
+    if cfg.labels:
+        labels, sources["labels"] = load_labels(cfg.labels, photo), "user"
+    for w in warnings:
+        log.warning("%s", w)
+    return PersonEvidence(mask, kp, labels, sources, warnings, cut)
+
+
+def intrinsics_for(photo, cfg: PhotoAvatarConfig) -> tuple[np.ndarray, dict]:
+    """(3, 3) K at the working size, and where the focal length came from."""
+    from diffav.photo.inputs import default_focal_px
+
+    if cfg.focal_px is not None:
+        f, src = cfg.focal_px * photo.scale, "user (--focal-px)"
+    elif photo.focal_35mm is not None:
+        f, src = default_focal_px(photo, photo.focal_35mm), f"EXIF 35 mm-equivalent {photo.focal_35mm:g} mm"
+    else:
+        f, src = default_focal_px(photo, cfg.focal_35mm), f"default 35 mm-equivalent {cfg.focal_35mm:g} mm"
+    K = np.array([[f, 0, (photo.width - 1) / 2], [0, f, (photo.height - 1) / 2], [0, 0, 1.0]])
+    return K, {"focal_px_working": f, "focal_px": f / photo.scale, "source": src}
+
+
+def garment_labels(photo, evidence, cfg: PhotoAvatarConfig, body, fit):
+    """(H, W) int labels per pixel and their source: the user's, the parser's, or the fitted
+    body's part prior (skin, face, upper, lower, shoes by body part) when there is no parser."""
+    if evidence.labels is not None:
+        return evidence.labels, "user"
+    from diffav.photo.parser import GarmentParser, shipped_parser_path
+
+    path = Path(cfg.parser) if cfg.parser else shipped_parser_path()
+    if cfg.parser or path.is_file():
+        parser = GarmentParser.load(path)
+        return parser.parse(photo.srgb, evidence.mask), f"parser ({path.name})"
+    from diffav.data.textures import garment_face_labels
+    from diffav.photo.fit import body_surface
+
+    surf = body_surface(fit.vertices, body, fit.camera)
+    face_lab = garment_face_labels(body)
+    lab = np.where(surf.mask, face_lab[np.maximum(surf.face, 0)], 0).astype(np.int32)
+    return np.where(evidence.mask, lab, 0), "body-part prior (no garment parser found)"
+
+
+def complete_maps(completer, partial):
+    import torch
+
+    return completer.complete(
+        torch.from_numpy(partial.texture).permute(2, 0, 1).contiguous(),
+        torch.from_numpy(partial.visibility.astype(np.float32)),
+        torch.from_numpy(partial.segmentation),
+        source="photo",
+    )
+
+
+def flat_appearance(photo_srgb: np.ndarray, mask: np.ndarray):
+    """Lighting for re-rendering a photo texture: the studio lights off, an even white dome,
+    the photo's mean background colour behind. The texture already carries the photo's shading,
+    so an even light shows it as it is (up to ambient occlusion)."""
+    from dataclasses import replace
+
+    from diffav.data.dataset.appearance import Appearance
+    from diffav.io.images import srgb_to_linear
+    from diffav.render.scene import load_preset
+
+    bg = photo_srgb[~mask].mean(0) if (~mask).any() else np.full(3, 0.5)
+    lights = tuple(replace(light, radiance=(0.0, 0.0, 0.0)) for light in load_preset("studio").lights)
+    return Appearance(lights, (1.0, 1.0, 1.0), ("color", tuple(float(c) for c in srgb_to_linear(bg))), {"kind": "flat"})
+
+
+def write_outputs(out: Path, avatar, completion, partial, fit_info: dict) -> dict:
+    from diffav.avatar.export import export_glb, export_obj
+    from diffav.completion.model import numpy_hwc
+    from diffav.io.atomic import write_json
+    from diffav.io.images import write_exr, write_png
+
+    paths = {"glb": export_glb(avatar, out / "avatar.glb")}
+    paths.update({f"obj_{k}" if k != "obj" else "obj": v for k, v in export_obj(avatar, out / "avatar.obj").items()})
+    paths["texture"] = write_png(out / "texture.png", numpy_hwc(completion.texture))
+    paths["segmentation"] = write_png(out / "segmentation.png", completion.segmentation.cpu().numpy().astype(np.uint8))
+    d = numpy_hwc(completion.displacement)
+    paths["displacement"] = write_exr(out / "displacement.exr", {"disp.T": d[..., 0], "disp.B": d[..., 1], "disp.N": d[..., 2]})
+    paths["partial_texture"] = write_png(out / "partial_texture.png", partial.texture)
+    paths["fit"] = write_json(out / "fit.json", json_safe(fit_info))
+    return paths
+
+
+def fit_record(body, photo, fit, evidence, focal: dict) -> dict:
+    """fit.json: the camera (OpenCV, the original photo's pixels), pose, shape, keypoints."""
+    from diffav.body.anny_body import PHENOTYPES
+    from diffav.photo.inputs import KEYPOINT_NAMES
+
+    w, h = photo.original_size
+    cam = fit.camera.resized(w, h) if (w, h) != (fit.camera.width, fit.camera.height) else fit.camera
+    cam.K[1, 1] = cam.K[0, 0]
+    kp = evidence.keypoints.copy()
+    kp[:, :2] /= photo.scale
+    proj, _ = cam.project(fit.joints.astype(np.float64))
+    return {
+        "format": "diffav-photo-fit-1",
+        "photo": photo.path,
+        "camera": cam.to_dict(),
+        "focal": focal,
+        "body": "anny",
+        "pose": np.round(fit.pose.astype(np.float64), 6).tolist(),
+        "pose_convention": "Anny axis-angle per bone (radians, Anny axes, order in 'bones'); pose[0] is the global "
+                           "orientation in the diffav world frame (Y up, facing +Z); no translation: the camera places the body",
+        "bones": list(body.bone_names),
+        "shape": {k: float(v) for k, v in zip(PHENOTYPES, fit.shape)},
+        "keypoints": {"names": list(KEYPOINT_NAMES), "input": np.round(kp, 2).tolist(), "fitted": np.round(proj, 2).tolist()},
+        "sources": evidence.sources,
+        "metrics": fit.metrics,
+    }
+
+
+def json_safe(x):
+    if isinstance(x, dict):
+        return {str(k): json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.ndarray):
+        return json_safe(x.tolist())
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+# ------------------------------------------------------------------------------ the job
+
+
+def run_photo_avatar(cfg: PhotoAvatarConfig, fit_config=None) -> dict:
+    """Run the job (see the module docstring); returns the report (also ``report.json``).
+
+    Args:
+        fit_config: a :class:`~diffav.photo.fit.FitConfig` overriding the iteration counts of
+            ``cfg`` (tests and benchmarks).
+
+    Raises:
+        InputError: bad options or input files (checked before anything is written).
+        MissingDependencyError: the photo needs MediaPipe and it is not installed.
+    """
+    import diffav
+    from diffav.avatar.assemble import assemble_avatar, avatar_render_mesh
+    from diffav.avatar.rerender import rerender_check
+    from diffav.body import default_body
+    from diffav.completion.model import Completer, shipped_models_dir
+    from diffav.io.atomic import check_writable_dir, ensure_writable_dir
+    from diffav.photo.fit import FitConfig, fit_body
+    from diffav.photo.inputs import load_photo
+    from diffav.photo.partial import photo_partial_maps
+
+    t_start = time.perf_counter()
+    cfg.validate()
+    check_writable_dir(cfg.out)
+    if cfg.repose and cfg.repose != "walk":
+        from diffav.photo.animate import load_pose_frames
+
+        load_pose_frames(cfg.repose, None)  # a bad pose file fails now, before the work
+    if cfg.reshape:
+        from diffav.photo.animate import parse_reshape
+
+        parse_reshape(cfg.reshape)
+    st = Stages(cfg.progress, 10 + bool(cfg.refine))
+    timings: dict[str, float] = {}
+    try:
+        photo = st.run("inputs", load_photo, cfg.photo, cfg.max_side)
+        evidence = st.run("detect", gather_evidence, photo, cfg)
+        t0 = time.perf_counter()
+        diffav.set_backend()
+        body = default_body()
+        completer = Completer.load(Path(cfg.models) if cfg.models else shipped_models_dir())
+        timings["load"] = round(time.perf_counter() - t0, 3)
+        out = ensure_writable_dir(cfg.out)
+        K, focal = intrinsics_for(photo, cfg)
+        fcfg = fit_config or FitConfig(keypoint_iters=cfg.keypoint_iters, silhouette_iters=cfg.silhouette_iters,
+                                       silhouette_res=cfg.silhouette_res)
+        fit = st.run("fit", fit_body, body, evidence.keypoints, K, photo.width, photo.height, evidence.mask, evidence.cut_off, fcfg)
+        labels, label_source = st.run("labels", garment_labels, photo, evidence, cfg, body, fit)
+        partial = st.run("partial maps", photo_partial_maps, photo.srgb, evidence.mask, body, fit.vertices, fit.camera,
+                         completer.uv_res, labels)
+        completion = st.run("completion", complete_maps, completer, partial)
+        avatar = st.run("assemble", assemble_avatar, body, completion, shape=fit.shape, pose=fit.pose, texture_size=cfg.texture_size)
+        app = flat_appearance(photo.srgb, evidence.mask)
+        mesh, _ = avatar_render_mesh(avatar)
+        rerender = st.run("re-render", rerender_check, mesh, fit.camera, photo.srgb, evidence.mask, app, cfg.spp)
+        refined = None
+        if cfg.refine:
+            from diffav.photo.refine import RefineConfig, refine_avatar
+
+            refined = st.run("refine", refine_avatar, avatar, completion, partial, photo, evidence.mask, fit, body, app,
+                             RefineConfig(iters=cfg.refine_iters), cfg.spp)
+            avatar, fit = refined.avatar, refined.fit
+            mesh, _ = avatar_render_mesh(avatar)
+        outputs = st.run("export", write_outputs, out, avatar, completion, partial, fit_record(body, photo, fit, evidence, focal))
+        from diffav.photo.animate import animations
+
+        outputs.update(st.run("animations", animations, out, body, avatar, cfg))
+        timings.update(st.seconds)
+        from diffav.photo.report import write_report
+
+        report = st.run("report", write_report, out, cfg, photo, evidence, fit, partial, label_source, completion, completer,
+                        rerender, refined, avatar, outputs, timings, t_start)
+    finally:
+        st.close()
+    return report
+
+
+def format_summary(report: dict) -> str:
+    m = report["metrics"]
+    rr = m["rerender"]
+    line = (f"avatar: fit keypoint error {m['fit']['keypoint_error_px']:.1f} px, silhouette IoU {m['fit']['silhouette_iou']:.3f}; "
+            f"re-render PSNR {rr['psnr']:.1f} dB, SSIM {rr['ssim']:.3f}")
+    if m.get("refined"):
+        line += f" -> refined {m['refined']['psnr']:.1f} dB, SSIM {m['refined']['ssim']:.3f}"
+    line += f"; {report['timings_s']['total']:.1f} s -> {report['out']}"
+    for w in report.get("warnings", []):
+        line += f"\nwarning: {w}"
+    return line

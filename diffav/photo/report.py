@@ -1,0 +1,139 @@
+"""``report.json`` and ``report.png`` of a photo -> avatar run.
+
+report.png, first row: the photo with its keypoints (input, red) and the fitted body's (green)
+and the mask outline; the re-render from the photo's camera; its error heatmap (and the same
+after ``--refine``). Second row: the partial texture, the completed texture and segmentation,
+and the avatar from three novel cameras (side, back, other side).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+NOVEL_YAWS = (90.0, 180.0, 270.0)
+
+
+def _square(img: np.ndarray, fill: int = 255) -> np.ndarray:
+    """Letterbox an (H, W, 3) uint8 image to a square."""
+    h, w = img.shape[:2]
+    s = max(h, w)
+    out = np.full((s, s, 3), fill, np.uint8)
+    y, x = (s - h) // 2, (s - w) // 2
+    out[y : y + h, x : x + w] = img[..., :3]
+    return out
+
+
+def overlay(photo_srgb8: np.ndarray, mask: np.ndarray, keypoints: np.ndarray, fitted: np.ndarray) -> np.ndarray:
+    """The photo with the mask outline (yellow), input keypoints (red) and fitted ones (green)."""
+    import cv2
+
+    img = np.ascontiguousarray(photo_srgb8[..., :3]).copy()
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    t = max(1, round(max(img.shape[:2]) / 256))
+    cv2.drawContours(img, contours, -1, (255, 220, 0), t)
+    for (x, y, c), (fx, fy) in zip(keypoints, fitted):
+        if c > 0.1:
+            cv2.circle(img, (int(round(x)), int(round(y))), 2 * t, (230, 30, 30), -1)
+            cv2.line(img, (int(round(x)), int(round(y))), (int(round(fx)), int(round(fy))), (255, 255, 255), 1)
+        cv2.circle(img, (int(round(fx)), int(round(fy))), t + 1, (30, 200, 60), -1)
+    return img
+
+
+def novel_views(avatar, res: int, spp: int) -> list[tuple[str, np.ndarray]]:
+    from dataclasses import replace
+
+    from diffav.photo.animate import AvatarFilm, _yaw
+    from diffav.render.camera import orbit_camera
+
+    film = AvatarFilm(avatar, res, spp)
+    yaw0 = _yaw(avatar.pose[0])
+    rig = replace(film.rig, elevation=0.1)
+    return [(f"yaw {dy:g}", film.frame(orbit_camera(yaw0 + math.radians(dy), res, res, rig, f"novel_{dy:g}"), seed=i))
+            for i, dy in enumerate(NOVEL_YAWS)]
+
+
+def report_sheet(photo, evidence, fit, partial, completion, rerender, refined, avatar, palette, res: int, spp: int) -> np.ndarray:
+    from diffav.completion.model import numpy_hwc
+    from diffav.io.images import to_uint8
+    from diffav.render.outputs import contact_sheet
+
+    def db(x):
+        return "inf" if not math.isfinite(x) else f"{x:.1f} dB"
+
+    proj, _ = fit.camera.project(fit.joints.astype(np.float64))
+    m = rerender["metrics"]
+    images = [overlay(photo.srgb8, evidence.mask, evidence.keypoints, proj), to_uint8(rerender["image"]), rerender["heatmap"]]
+    labels = ["input, keypoints, mask", f"re-render {db(m['psnr'])}", f"error, SSIM {m['ssim']:.3f}"]
+    if refined is not None:
+        r = refined.rerender["metrics"]
+        images += [to_uint8(refined.rerender["image"]), refined.rerender["heatmap"]]
+        labels += [f"refined {db(r['psnr'])}", f"error, SSIM {r['ssim']:.3f}"]
+    seg = (np.asarray(palette)[completion.segmentation.cpu().numpy()] * 255 + 0.5).astype(np.uint8)
+    row2 = [to_uint8(partial.texture), to_uint8(numpy_hwc(completion.texture)), seg]
+    labels2 = [f"partial texture {partial.coverage:.0%}", "texture", "segmentation"]
+    for name, img in novel_views(avatar, res, spp):
+        row2.append(img)
+        labels2.append(f"avatar {name}")
+    cols = max(len(images), len(row2))
+    images += [np.full((8, 8, 3), 255, np.uint8)] * (cols - len(images))
+    labels += [""] * (cols - len(labels))
+    row2 += [np.full((8, 8, 3), 255, np.uint8)] * (cols - len(row2))
+    labels2 += [""] * (cols - len(labels2))
+    return contact_sheet([_square(i) for i in images + row2], columns=cols, labels=labels + labels2, tile=224)
+
+
+def write_report(out: Path, cfg, photo, evidence, fit, partial, label_source, completion, completer, rerender, refined, avatar,
+                 outputs, timings, t_start) -> dict:
+    """Write report.png and report.json; returns the report."""
+    from diffav.io.atomic import write_json
+    from diffav.io.images import write_png
+    from diffav.photo.pipeline import json_safe
+
+    report = {
+        "photo": photo.path,
+        "out": str(out),
+        "settings": asdict(cfg),
+        "input": {"size": list(photo.original_size), "working_size": [photo.width, photo.height], "sources": evidence.sources,
+                  "labels": label_source, "cut_off": evidence.cut_off},
+        "warnings": evidence.warnings,
+        "metrics": {
+            "fit": {
+                "keypoint_error_px": _last(fit.metrics["keypoint_error_px"]),
+                "silhouette_iou": _last(fit.metrics.get("silhouette_iou", {"-": float("nan")})),
+                "stages": fit.metrics,
+            },
+            "partial": {"uv_res": completer.uv_res, "coverage": partial.coverage, "visible_texels": int(partial.visibility.sum()),
+                        "mask_erosion_px": partial.erode},
+            "rerender": rerender["metrics"],
+            "avatar_iou": _iou(rerender["mask"], evidence.mask),
+            "refined": refined.rerender["metrics"] if refined is not None else None,
+            "refined_avatar_iou": _iou(refined.rerender["mask"], evidence.mask) if refined is not None else None,
+            "refine": refined.info if refined is not None else None,
+            "heatmap_max_error": 0.25,
+        },
+        "timings_s": dict(timings),
+        "outputs": {k: Path(v).name for k, v in outputs.items()},
+    }
+    t0 = time.perf_counter()
+    sheet = report_sheet(photo, evidence, fit, partial, completion, rerender, refined, avatar, completer.ctx.palette, cfg.turntable_res, cfg.spp)
+    write_png(out / "report.png", sheet)
+    report["timings_s"]["report_png"] = round(time.perf_counter() - t0, 3)
+    report["outputs"].update({"report_png": "report.png", "report_json": "report.json"})
+    report["timings_s"]["total"] = round(time.perf_counter() - t_start, 3)
+    report = json_safe(report)
+    write_json(out / "report.json", report)
+    return report
+
+
+def _last(stages: dict) -> float:
+    vals = list(stages.values())
+    return float(vals[-1]) if vals else float("nan")
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum()) / max(float((a | b).sum()), 1.0)
