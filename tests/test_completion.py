@@ -290,3 +290,13 @@ def test_cli_complete(completion_data, tiny_models, tmp_path):
     assert read_exr(tmp_path / "c" / "displacement.exr")["disp.N"].shape == (64, 64)
     assert json.loads((tmp_path / "c" / "complete.json").read_text())["uv_res"] == 64
     assert main(["complete", "--inputs", str(tmp_path / "missing"), "--out", str(tmp_path / "d"), "--model", str(tiny_models)]) == 2
+
+
+def test_texture_gutter_is_filled_from_the_layout(tiny_models, ctx64):
+    c = Completer.load(tiny_models)
+    out = c.complete(torch.rand(3, 64, 64), torch.ones(64, 64), torch.ones(64, 64, dtype=torch.long))
+    lay = torch.from_numpy(ctx64.layout)
+    flat = out.texture.reshape(3, -1)
+    src = torch.as_tensor(ctx64.nearest)
+    assert torch.equal(flat[:, ~lay.reshape(-1)], flat[:, src[~lay.reshape(-1)]])
+    assert bool(lay.reshape(-1)[src].all())

@@ -23,6 +23,8 @@ class UVContext:
         mirror: 3D front/back and left/right mirror texels (:mod:`diffav.uv.mirror`).
         palette: (L, 3) float32 garment label colours in [0, 1], row 0 background (black).
         labels: garment label names, :data:`diffav.data.textures.GARMENT_LABELS`.
+        nearest: (R * R,) int64 flat index of the nearest layout texel (itself on the layout):
+            fills the gutter so bilinear lookups at island borders read body colours.
     """
 
     resolution: int
@@ -31,6 +33,7 @@ class UVContext:
     mirror: MirrorMaps
     palette: np.ndarray
     labels: tuple[str, ...]
+    nearest: np.ndarray
 
     @property
     def num_labels(self) -> int:
@@ -51,6 +54,7 @@ class UVContext:
 def make_context(vertices, faces, uv, uv_faces, face_parts, resolution: int, labels=GARMENT_LABELS) -> UVContext:
     """A context for any body: rest vertices (V, 3), faces (F, 3), uv (U, 2), uv_faces (F, 3), face_parts (F,)."""
     from diffav.uv import part_map, rasterize_uv
+    from diffav.uv.raster import nearest_valid
 
     raster = rasterize_uv(np.asarray(uv), np.asarray(uv_faces), resolution)
     mirror = reflection_maps(vertices, faces, uv, uv_faces, resolution, face_parts)
@@ -61,6 +65,7 @@ def make_context(vertices, faces, uv, uv_faces, face_parts, resolution: int, lab
         mirror=mirror,
         palette=label_colors(len(labels)).astype(np.float32) / 255.0,
         labels=tuple(labels),
+        nearest=nearest_valid(np.asarray(raster.mask), None)[0].reshape(-1),
     )
 
 

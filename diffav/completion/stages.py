@@ -186,12 +186,15 @@ def to_unit(stage: str, x: torch.Tensor) -> torch.Tensor:
 
 
 def decode_output(stage: str, raw: torch.Tensor, ctx: UVContext) -> dict[str, torch.Tensor]:
-    """Generator output (B, 3, R, R) -> named maps: texture (B, 3, R, R) in [0, 1];
+    """Generator output (B, 3, R, R) -> named maps: texture (B, 3, R, R) in [0, 1], the gutter
+    off the layout filled from the nearest layout texel;
     segmentation (B, R, R) int64 labels and segmentation_colors (B, 3, R, R); displacement
     (B, 3, R, R) metres (tangent, bitangent, normal), zero off the layout."""
     layout = ctx.layout_tensor().to(raw.device)
     if stage == "texture":
-        return {"texture": raw.clamp(0, 1)}
+        b, c, h, w = raw.shape
+        idx = torch.as_tensor(ctx.nearest, device=raw.device)
+        return {"texture": raw.clamp(0, 1).reshape(b, c, h * w)[..., idx].reshape(b, c, h, w)}
     if stage == "segmentation":
         lab = colors_to_labels(raw, ctx.palette, ctx.layout)
         return {"segmentation": lab, "segmentation_colors": labels_to_colors(lab, ctx.palette)}
