@@ -297,6 +297,6 @@ def test_texture_gutter_is_filled_from_the_layout(tiny_models, ctx64):
     out = c.complete(torch.rand(3, 64, 64), torch.ones(64, 64), torch.ones(64, 64, dtype=torch.long))
     lay = torch.from_numpy(ctx64.layout)
     flat = out.texture.reshape(3, -1)
-    src = torch.as_tensor(ctx64.nearest)
+    src = torch.as_tensor(ctx64.nearest_index())
     assert torch.equal(flat[:, ~lay.reshape(-1)], flat[:, src[~lay.reshape(-1)]])
     assert bool(lay.reshape(-1)[src].all())

@@ -33,7 +33,15 @@ class UVContext:
     mirror: MirrorMaps
     palette: np.ndarray
     labels: tuple[str, ...]
-    nearest: np.ndarray
+    nearest: np.ndarray | None = None
+
+    def nearest_index(self) -> np.ndarray:
+        """:attr:`nearest`, computed from the layout when the context was built without it."""
+        if self.nearest is not None:
+            return self.nearest
+        from diffav.uv.raster import nearest_valid
+
+        return nearest_valid(self.layout, None)[0].reshape(-1)
 
     @property
     def num_labels(self) -> int:

@@ -193,7 +193,7 @@ def decode_output(stage: str, raw: torch.Tensor, ctx: UVContext) -> dict[str, to
     layout = ctx.layout_tensor().to(raw.device)
     if stage == "texture":
         b, c, h, w = raw.shape
-        idx = torch.as_tensor(ctx.nearest, device=raw.device)
+        idx = torch.as_tensor(ctx.nearest_index(), device=raw.device)
         return {"texture": raw.clamp(0, 1).reshape(b, c, h * w)[..., idx].reshape(b, c, h, w)}
     if stage == "segmentation":
         lab = colors_to_labels(raw, ctx.palette, ctx.layout)
