@@ -167,7 +167,8 @@ def main(argv: list[str] | None = None) -> int:
     if isinstance(cfg, int):
         return cfg
     fn = next(f for f, cls in COMMANDS.values() if type(cfg) is cls)
-    return run_guarded(fn, cfg, "finished views are kept, rerun the same command to resume")
+    hint = "rerun to start again" if fn is _demo else "finished views are kept, rerun the same command to resume"
+    return run_guarded(fn, cfg, hint)
 
 
 if __name__ == "__main__":
