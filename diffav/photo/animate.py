@@ -97,33 +97,26 @@ def _blend(a: np.ndarray, b: np.ndarray, frames: int) -> np.ndarray:
 
 
 class AvatarFilm:
-    """Renders the avatar mesh with changing vertices from fixed cameras under even light."""
+    """Renders the avatar mesh, its vertices changing, under even light on grey."""
 
-    def __init__(self, avatar, res: int, spp: int, cameras=None):
+    def __init__(self, avatar, res: int, spp: int):
         from diffav.avatar.assemble import avatar_render_mesh
-        from diffav.avatar.rerender import lit_scene
         from diffav.data.dataset.views import framing
-        from diffav.photo.pipeline import flat_appearance
+        from diffav.photo.flat import FlatView
         from diffav.render.camera import orbit_camera
 
         self.mesh, self.split = avatar_render_mesh(avatar)
         lo, hi = avatar.vertices.min(0), avatar.vertices.max(0)
         self.rig = replace(framing(lo - 0.15, hi + 0.15, fov=40.0), elevation=0.1)
-        self.cameras = cameras or [orbit_camera(0.0, res, res, self.rig, "front")]
-        grey = np.full((4, 4, 3), 0.75, np.float32)
-        self.lit = lit_scene([self.mesh], self.cameras[0], flat_appearance(grey, np.zeros((4, 4), bool)), spp)
-        self.spp = spp
+        self.view = FlatView([self.mesh], orbit_camera(0.0, res, res, self.rig, "front"), (0.6, 0.6, 0.6), spp)
 
     def set_vertices(self, vertices: np.ndarray) -> None:
-        rs = self.lit.scene
-        rs.params[f"{self.mesh.name}.vertex_positions"] = rs.mi.Float(np.ascontiguousarray(vertices[self.split.vertex_index], np.float32).ravel())
-        rs.params.update()
+        self.view.set_vertices(self.mesh.name, vertices[self.split.vertex_index])
 
     def frame(self, camera, seed: int = 0) -> np.ndarray:
-        from diffav.avatar.rerender import render_view
-        from diffav.io.images import linear_to_srgb8
+        from diffav.io.images import to_uint8
 
-        return linear_to_srgb8(render_view(self.lit, camera, self.spp, seed).rgb)
+        return to_uint8(self.view.render(camera, seed))
 
 
 def turntable(avatar, views: int, res: int, spp: int) -> list[np.ndarray]:

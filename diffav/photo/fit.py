@@ -40,7 +40,10 @@ class FitConfig:
         silhouette_weight: weight of the silhouette term (mean squared mask error over the
             person's area) against the keypoint term.
         prior_weight: weight of the pose, shape and camera priors.
-        lr: Adam step size.
+        lr: Adam step size of the keypoint stages.
+        silhouette_lr: Adam step size of the silhouette stage (the camera's is a third of it).
+        clothing: fit a clothing thickness per body part to the silhouette (the bare body then
+            need not grow fat to fill a loose jacket); clothing_lr: its step, relative (metres).
     """
 
     camera_iters: int = 60
@@ -52,6 +55,9 @@ class FitConfig:
     silhouette_weight: float = 3.0
     prior_weight: float = 0.05
     lr: float = 0.03
+    silhouette_lr: float = 0.015
+    clothing: bool = True
+    clothing_lr: float = 0.1
 
 
 @dataclass
@@ -62,7 +68,9 @@ class BodyFit:
         pose: (J, 3) float32 axis-angle (Anny axes; ``pose[0]`` the world global orientation).
         shape: (S,) float32 phenotypes. camera: the photo's :class:`~diffav.render.camera.Camera`
             (OpenCV; it sees the body posed at the world origin, no translation).
-        vertices: (V, 3) float32 the fitted body, world frame. joints: (K, 3) its keypoints.
+        vertices: (V, 3) float32 the fitted bare body, world frame. joints: (K, 3) its keypoints.
+        clothed_vertices: (V, 3) the same with the fitted clothing thickness (what the mask
+            shows); the bare body when there was no silhouette stage.
         metrics: keypoint error (pixels, mean over confident keypoints) and silhouette IoU,
             before (after the keypoint stages) and after the silhouette stage.
         seconds: per stage.
@@ -76,6 +84,7 @@ class BodyFit:
     metrics: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)
     state: FitState | None = None
+    clothed_vertices: np.ndarray | None = None
 
 
 def project(points: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
@@ -160,7 +169,7 @@ class _Objective:
         p = self.space.prior(st)
         total = p["camera"] + p["limits"]
         if with_pose:
-            total = total + p["pose"] + p["shape"]
+            total = total + p["pose"] + p["shape"] + p["clothing"]
         return self.cfg.prior_weight * total
 
     def keypoint_error_px(self, joints: torch.Tensor, R, t) -> float:
@@ -196,7 +205,8 @@ def fit_keypoints(obj: _Objective, st: FitState, cfg: FitConfig) -> FitState:
         loss.backward()
         opt.step()
     st.requires_grad_(True)
-    opt = _adam([p for g in groups.values() for p in g], cfg.lr)
+    st.thickness.requires_grad_(False)  # the keypoints say nothing about clothing
+    opt = _adam([p for n, g in groups.items() if n != "clothing" for p in g], cfg.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(cfg.keypoint_iters, 1), eta_min=cfg.lr * 0.1)
     for _ in range(cfg.keypoint_iters):
         opt.zero_grad()
@@ -253,17 +263,19 @@ def fit_silhouette(obj: _Objective, st: FitState, target: SilhouetteTarget, cfg:
     """Everything against silhouette + keypoints + priors; returns the state and the loss curve."""
     st.requires_grad_(True)
     groups = st.groups()
-    opt = torch.optim.Adam([{"params": groups["camera"], "lr": cfg.lr * 0.3}, {"params": groups["pose"] + groups["shape"], "lr": cfg.lr * 0.5}])
+    lr = cfg.silhouette_lr
+    opt = torch.optim.Adam([{"params": groups["camera"], "lr": lr / 3}, {"params": groups["pose"] + groups["shape"], "lr": lr},
+                            {"params": groups["clothing"], "lr": lr * cfg.clothing_lr}])
     curve = []
     best, best_loss = st.detached(), float("inf")
     for i in range(cfg.silhouette_iters):
         opt.zero_grad()
-        out, R, t = obj.forward(st)
+        out, R, t = obj.forward(st, obj.space.offsets(st) if cfg.clothing else None)
         sil = target.render(out.vertices[0], R, t, seed=i)
         sil_loss = target.loss(sil)
         loss = cfg.silhouette_weight * sil_loss * 100.0 + obj.keypoint_term(out.joints[0], R, t) + obj.prior_term(st)
         loss.backward()
-        value = float(loss)
+        value = float(loss.detach())
         curve.append(value)
         if value < best_loss:  # the state rendered this iteration; noisy renders make the last one no better
             best, best_loss = st.detached(), value
@@ -323,12 +335,16 @@ def fit_body(body, keypoints: np.ndarray, K: np.ndarray, width: int, height: int
         metrics["silhouette_loss"] = {"first": curve[0], "last": curve[-1]}
         with torch.no_grad():
             out, R, t = obj.forward(st)
+            dressed = obj.forward(st, space.offsets(st) if cfg.clothing else None)[0]
         metrics["keypoint_error_px"]["silhouette"] = obj.keypoint_error_px(out.joints[0], R, t)
         cam = camera_of(space, st, K, width, height)
-        metrics["silhouette_iou"]["silhouette"] = surface_iou(out.vertices[0].numpy(), body, cam, mask)
+        metrics["silhouette_iou"]["silhouette"] = surface_iou(dressed.vertices[0].numpy(), body, cam, mask)
+        metrics["silhouette_iou_bare_body"] = surface_iou(out.vertices[0].numpy(), body, cam, mask)
     with torch.no_grad():
         out, R, t = obj.forward(st)
+        clothed = obj.forward(st, space.offsets(st) if cfg.clothing and cfg.silhouette_iters and mask is not None else None)[0]
         pose = space.pose(st)[0].float().numpy()
         shape = space.shape(st)[0].float().numpy()
     cam = camera_of(space, st, K, width, height)
-    return BodyFit(pose, shape, cam, out.vertices[0].float().numpy(), out.joints[0].float().numpy(), metrics, seconds, st.detached())
+    return BodyFit(pose, shape, cam, out.vertices[0].float().numpy(), out.joints[0].float().numpy(), metrics, seconds, st.detached(),
+                   clothed.vertices[0].float().numpy())

@@ -38,7 +38,7 @@ class ParserConfig:
     """Network size. width: channels of the first level, doubled per level; levels: down-samplings."""
 
     classes: int = 7
-    width: int = 24
+    width: int = 16
     levels: int = 3
     crop: int = CROP
 
@@ -97,7 +97,7 @@ def crop_person(image: np.ndarray, mask: np.ndarray, box, size: int, interp=None
     import cv2
 
     M = crop_matrix(box, size)
-    flags = interp if interp is not None else cv2.INTER_AREA if side > size else cv2.INTER_LINEAR
+    flags = interp if interp is not None else cv2.INTER_AREA if box[2] > size else cv2.INTER_LINEAR
     return cv2.warpAffine(np.asarray(image), M, (size, size), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 

@@ -129,3 +129,25 @@ def photo_partial_maps(photo_srgb: np.ndarray, mask: np.ndarray, body, vertices:
     conf = np.where(vis, cos, 0.0).astype(np.float32)
     coverage = float(vis.sum()) / max(int(layout.sum()), 1)
     return PhotoPartial(tex, vis, conf, seg, coverage, erode)
+
+
+def composite_visible(texture: np.ndarray, partial: PhotoPartial, feather: float = 1.5) -> np.ndarray:
+    """The photo's own colours on the texels it sees, blended into a completed texture.
+
+    Args:
+        texture: (T, T, 3) sRGB completed texture (upsampled to T).
+        partial: a :class:`PhotoPartial` at the same resolution T.
+        feather: texels over which the photo fades into the completion at the edge of what it
+            sees, and confidence below 0.5 (grazing views) fades it too.
+
+    Returns:
+        (T, T, 3) float32 sRGB.
+    """
+    import cv2
+
+    vis = partial.visibility.astype(np.float32)
+    if feather > 0:
+        inner = cv2.erode(vis, np.ones((3, 3), np.uint8))
+        vis = np.minimum(vis, cv2.GaussianBlur(inner, (0, 0), sigmaX=feather))
+    alpha = (vis * np.clip(partial.confidence / 0.5, 0.0, 1.0))[..., None]
+    return (alpha * partial.texture + (1.0 - alpha) * np.asarray(texture, np.float32)).astype(np.float32)

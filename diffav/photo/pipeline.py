@@ -209,7 +209,7 @@ def garment_labels(photo, evidence, cfg: PhotoAvatarConfig, body, fit):
     from diffav.data.textures import garment_face_labels
     from diffav.photo.fit import body_surface
 
-    surf = body_surface(fit.vertices, body, fit.camera)
+    surf = body_surface(fit.clothed_vertices, body, fit.camera)
     face_lab = garment_face_labels(body)
     lab = np.where(surf.mask, face_lab[np.maximum(surf.face, 0)], 0).astype(np.int32)
     return np.where(evidence.mask, lab, 0), "body-part prior (no garment parser found)"
@@ -226,19 +226,16 @@ def complete_maps(completer, partial):
     )
 
 
-def flat_appearance(photo_srgb: np.ndarray, mask: np.ndarray):
-    """Lighting for re-rendering a photo texture: the studio lights off, an even white dome,
-    the photo's mean background colour behind. The texture already carries the photo's shading,
-    so an even light shows it as it is (up to ambient occlusion)."""
+def photo_texture(avatar, photo, mask, body, fit):
+    """The avatar with the photo's own colours on the texels it sees, at the export texture's
+    resolution (the completion works at its UV resolution, far coarser than most photos)."""
     from dataclasses import replace
 
-    from diffav.data.dataset.appearance import Appearance
-    from diffav.io.images import srgb_to_linear
-    from diffav.render.scene import load_preset
+    from diffav.photo.partial import composite_visible, photo_partial_maps
 
-    bg = photo_srgb[~mask].mean(0) if (~mask).any() else np.full(3, 0.5)
-    lights = tuple(replace(light, radiance=(0.0, 0.0, 0.0)) for light in load_preset("studio").lights)
-    return Appearance(lights, (1.0, 1.0, 1.0), ("color", tuple(float(c) for c in srgb_to_linear(bg))), {"kind": "flat"})
+    # Through the avatar's own (clothed) surface, so that its re-render lines up with the photo.
+    hi = photo_partial_maps(photo.srgb, mask, body, avatar.vertices, fit.camera, avatar.texture.shape[0])
+    return replace(avatar, texture=composite_visible(avatar.texture, hi))
 
 
 def write_outputs(out: Path, avatar, completion, partial, fit_info: dict) -> dict:
@@ -318,11 +315,11 @@ def run_photo_avatar(cfg: PhotoAvatarConfig, fit_config=None) -> dict:
     """
     import diffav
     from diffav.avatar.assemble import assemble_avatar, avatar_render_mesh
-    from diffav.avatar.rerender import rerender_check
     from diffav.body import default_body
     from diffav.completion.model import Completer, shipped_models_dir
     from diffav.io.atomic import check_writable_dir, ensure_writable_dir
     from diffav.photo.fit import FitConfig, fit_body
+    from diffav.photo.flat import rerender_flat
     from diffav.photo.inputs import load_photo
     from diffav.photo.partial import photo_partial_maps
 
@@ -337,7 +334,7 @@ def run_photo_avatar(cfg: PhotoAvatarConfig, fit_config=None) -> dict:
         from diffav.photo.animate import parse_reshape
 
         parse_reshape(cfg.reshape)
-    st = Stages(cfg.progress, 10 + bool(cfg.refine))
+    st = Stages(cfg.progress, 11 + bool(cfg.refine))
     timings: dict[str, float] = {}
     try:
         photo = st.run("inputs", load_photo, cfg.photo, cfg.max_side)
@@ -353,18 +350,18 @@ def run_photo_avatar(cfg: PhotoAvatarConfig, fit_config=None) -> dict:
                                        silhouette_res=cfg.silhouette_res)
         fit = st.run("fit", fit_body, body, evidence.keypoints, K, photo.width, photo.height, evidence.mask, evidence.cut_off, fcfg)
         labels, label_source = st.run("labels", garment_labels, photo, evidence, cfg, body, fit)
-        partial = st.run("partial maps", photo_partial_maps, photo.srgb, evidence.mask, body, fit.vertices, fit.camera,
+        partial = st.run("partial maps", photo_partial_maps, photo.srgb, evidence.mask, body, fit.clothed_vertices, fit.camera,
                          completer.uv_res, labels)
         completion = st.run("completion", complete_maps, completer, partial)
         avatar = st.run("assemble", assemble_avatar, body, completion, shape=fit.shape, pose=fit.pose, texture_size=cfg.texture_size)
-        app = flat_appearance(photo.srgb, evidence.mask)
+        avatar = st.run("photo texture", photo_texture, avatar, photo, evidence.mask, body, fit)
         mesh, _ = avatar_render_mesh(avatar)
-        rerender = st.run("re-render", rerender_check, mesh, fit.camera, photo.srgb, evidence.mask, app, cfg.spp)
+        rerender = st.run("re-render", rerender_flat, mesh, fit.camera, photo.srgb, evidence.mask, cfg.spp)
         refined = None
         if cfg.refine:
             from diffav.photo.refine import RefineConfig, refine_avatar
 
-            refined = st.run("refine", refine_avatar, avatar, completion, partial, photo, evidence.mask, fit, body, app,
+            refined = st.run("refine", refine_avatar, avatar, partial, photo, evidence.mask, fit, body,
                              RefineConfig(iters=cfg.refine_iters), cfg.spp)
             avatar, fit = refined.avatar, refined.fit
             mesh, _ = avatar_render_mesh(avatar)

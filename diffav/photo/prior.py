@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from diffav.body.base import PART_NAMES
+
 # (name, bones it drives, split across them, prior std in radians)
 BALL = (
     ("spine", ("spine01", "spine02", "spine03"), 0.25),
@@ -43,6 +45,9 @@ HINGE = (
     ("knee.R", "lowerleg01.R", (0.0, 2.4), 0.6, 0.08),
 )
 SHAPE_STD = 0.2
+# Clothing thickness per body part (metres along the rest normals), fitted to the silhouette only.
+THICKNESS_MEAN = 0.01
+THICKNESS_STD = 0.02
 LEAN_STD = 0.08  # radians: people stand upright; the camera's pitch explains the rest
 ROLL_STD = 0.1
 PITCH_STD = 0.6
@@ -77,6 +82,8 @@ class FitState:
         shape_delta: (S,) phenotypes minus 0.5.
         cam_rot: (2,) camera pitch and roll, radians. cam_ab: (2,) where the body's origin
             projects (normalised coordinates). cam_logz: (1,) log depth of the origin, metres.
+        thickness: (P,) clothing thickness per body part (:data:`diffav.body.PART_NAMES`),
+            metres, along the rest body's normals: what the mask shows beyond the bare body.
     """
 
     ball: torch.Tensor
@@ -88,6 +95,7 @@ class FitState:
     cam_rot: torch.Tensor
     cam_ab: torch.Tensor
     cam_logz: torch.Tensor
+    thickness: torch.Tensor
 
     @classmethod
     def initial(cls, shape_dim: int, yaw: float, ab=(0.0, 0.0), depth: float = 3.0, dtype=torch.float32) -> FitState:
@@ -95,11 +103,12 @@ class FitState:
             return torch.zeros(*s, dtype=dtype)
 
         return cls(z(len(BALL), 3), torch.full((len(HINGE),), 0.1, dtype=dtype), z(len(HINGE), 3), torch.tensor([yaw], dtype=dtype),
-                   z(2), z(shape_dim), z(2), torch.tensor(ab, dtype=dtype), torch.tensor([math.log(depth)], dtype=dtype))
+                   z(2), z(shape_dim), z(2), torch.tensor(ab, dtype=dtype), torch.tensor([math.log(depth)], dtype=dtype),
+                   torch.full((len(PART_NAMES),), THICKNESS_MEAN, dtype=dtype))
 
     def groups(self) -> dict[str, list[torch.Tensor]]:
         return {"camera": [self.yaw, self.cam_ab, self.cam_logz, self.cam_rot, self.lean],
-                "pose": [self.ball, self.hinge, self.hinge_residual], "shape": [self.shape_delta]}
+                "pose": [self.ball, self.hinge, self.hinge_residual], "shape": [self.shape_delta], "clothing": [self.thickness]}
 
     def requires_grad_(self, on: bool = True) -> FitState:
         for t in self.__dict__.values():
@@ -142,6 +151,16 @@ class PoseSpace:
         self.hinge_hi = torch.tensor([r[1] for _, _, r, _, _ in HINGE], dtype=self.dtype)
         self.hinge_std = torch.tensor([s for *_, s, _ in HINGE], dtype=self.dtype)
         self.residual_std = torch.tensor([r for *_, r in HINGE], dtype=self.dtype)
+        from diffav.uv.displacement import vertex_normals
+
+        with torch.no_grad():
+            rest = body().rest_vertices[0]
+        self.rest_normals = vertex_normals(rest, body.faces).to(self.dtype)
+        self.part_labels = body.part_labels.long()
+
+    def offsets(self, st: FitState) -> torch.Tensor:
+        """(1, V, 3) rest-pose offsets: each part's clothing thickness along the normals."""
+        return (st.thickness.clamp(min=0.0)[self.part_labels][:, None] * self.rest_normals)[None]
 
     def global_orient(self, st: FitState) -> torch.Tensor:
         """(3,) world rotation vector: yaw about Y after a small lean."""
@@ -187,4 +206,5 @@ class PoseSpace:
             "limits": (over / 0.05).pow(2).sum() + ((torch.relu(-shape) + torch.relu(shape - 1.0)) / 0.02).pow(2).sum(),
             "shape": ((st.shape_delta / SHAPE_STD) ** 2).sum(),
             "camera": (st.lean / LEAN_STD).pow(2).sum() + (st.cam_rot[1] / ROLL_STD) ** 2 + (st.cam_rot[0] / PITCH_STD) ** 2,
+            "clothing": (((st.thickness - THICKNESS_MEAN) / THICKNESS_STD) ** 2).sum() + (torch.relu(-st.thickness) / 0.002).pow(2).sum(),
         }
