@@ -25,12 +25,17 @@ import numpy as np
 import torch
 
 from diffav.registration.keypoints import COCO_FLIP
-from diffav.registration.prior import PoseSpace
+from diffav.registration.prior import SHAPE_MEAN, PoseSpace
 from diffav.registration.views import project
 
 # Per-vertex weights of the coupling |A - M|^2 by body part (PART_NAMES), relative to 1.
 STIFF_PARTS = {"hand_l": 12.0, "hand_r": 12.0, "foot_l": 4.0, "foot_r": 4.0}
 FACE_WEIGHT = 4.0
+# Share of the tangential residual in the surface terms. Scan-to-mesh pairs a scan point with
+# its nearest mesh *vertex*, so a tangential pull would drag vertices towards even spacing
+# (Anny's are denser on the face and hands) and bias pose and shape.
+S2M_TANGENTIAL = 0.0
+M2S_TANGENTIAL = 0.1
 
 
 @dataclass
@@ -47,6 +52,9 @@ class FitConfig:
         coupling_sigma: how far free vertices may leave the body at weight 1, metres.
         laplacian_sigma: scale of the Laplacian of ``A - M``, metres.
         samples: scan points sampled per iteration.
+        prior_weight: weight of the pose and shape priors against the surface energies.
+        inside_weight: weight of the body lying inside the scan in the pose-and-shape phase
+            (clothes are over the body, so the naked body may sit under the surface).
         seed: sampling seed.
     """
 
@@ -59,6 +67,8 @@ class FitConfig:
     coupling_sigma: float = 0.03
     laplacian_sigma: float = 0.002
     samples: int = 8000
+    inside_weight: float = 0.1
+    prior_weight: float = 1e-4
     seed: int = 0
 
 
@@ -159,7 +169,7 @@ def _yaw_vec(yaw: float) -> torch.Tensor:
 def fit_keypoints(body, space: PoseSpace, term: KeypointTerm, scan_centre: np.ndarray, cfg: FitConfig, progress=None) -> BodyFit:
     """Initialise the body from 2D joints (see the module docstring, step 1)."""
     K = space.num_free
-    shape0 = body.default_shape(1)[0].detach().clone()
+    shape0 = torch.tensor(SHAPE_MEAN, dtype=body.dtype)
     with torch.no_grad():
         rest = body(shape=shape0[None])
     lo, hi = rest.vertices[0].min(0).values, rest.vertices[0].max(0).values
@@ -270,13 +280,16 @@ class SurfaceTarget:
 
 
 def surface_energy(verts: torch.Tensor, normals: torch.Tensor, target: SurfaceTarget, samples: np.ndarray, sigma: float,
-                   vertex_mask: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
+                   vertex_mask: torch.Tensor | None = None, inside_weight: float = 1.0) -> tuple[torch.Tensor, dict]:
     """Both-ways surface energy between a mesh's vertices and the scan.
 
     Args:
         verts: (V, 3) mesh vertices (with gradients). normals: (V, 3) their unit normals.
         samples: (S, 3) scan points for the scan-to-mesh direction.
         vertex_mask: (V,) bool, vertices that take part in the mesh-to-scan direction.
+        prior_weight: weight of the pose and shape priors against the surface energies.
+        inside_weight: weight of residuals that put the mesh inside the scan (clothing over a
+            naked body: the body may lie under the scan's surface, not over it); 1 is symmetric.
 
     Returns:
         energy, and {"scan_to_mesh", "mesh_to_scan"} mean distances in metres (diagnostics).
@@ -293,8 +306,10 @@ def surface_energy(verts: torch.Tensor, normals: torch.Tensor, target: SurfaceTa
     r = p - verts[idx_t]
     n = normals[idx_t].detach()
     along = (r * n).sum(-1)
-    e_s2m = along**2 + 0.1 * ((r**2).sum(-1) - along**2)
-    s2m = _gm(e_s2m, s2).mean()
+    e_s2m = along**2 + S2M_TANGENTIAL * ((r**2).sum(-1) - along**2)
+    # Scan point outside the mesh (along > 0): the mesh is inside the scan there.
+    w_s2m = torch.where(along > 0, inside_weight, 1.0)
+    s2m = (_gm(e_s2m, s2) * w_s2m).mean()
     # Mesh -> scan: nearest scan point; only where the normals agree (no body vertex is pulled
     # onto a surface it does not face: mouth interior, hands against hips).
     d, j = target.tree.query(vd)
@@ -303,11 +318,11 @@ def surface_energy(verts: torch.Tensor, normals: torch.Tensor, target: SurfaceTa
     m = target.t_normals[j_t]
     r2 = verts - q
     along2 = (r2 * m).sum(-1)
-    e_m2s = along2**2 + 0.1 * ((r2**2).sum(-1) - along2**2)
+    e_m2s = along2**2 + M2S_TANGENTIAL * ((r2**2).sum(-1) - along2**2)
     agree = (normals.detach() * m).sum(-1) > 0.3
     if vertex_mask is not None:
         agree = agree & vertex_mask
-    w = agree.float()
+    w = agree.float() * torch.where(along2 < 0, inside_weight, 1.0)
     m2s = (_gm(e_m2s, s2) * w).sum() / w.sum().clamp_min(1.0)
     stats = {"scan_to_mesh": float(np.sqrt(e_s2m.detach().clamp_min(0)).mean()),
              "mesh_to_scan": float(np.sqrt(e_m2s.detach().clamp_min(0))[agree].mean()) if bool(agree.any()) else float("nan")}
@@ -347,6 +362,12 @@ def coupling_weights(body) -> torch.Tensor:
     return torch.from_numpy(w)
 
 
+def _decay(opt, steps: int, final: float = 0.1):
+    """Linear decay of every learning rate to ``final`` of its start over ``steps``: Adam at a
+    constant rate keeps wandering in the noise of the sampled correspondences."""
+    return torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 1.0 - (1.0 - final) * min(i / max(steps - 1, 1), 1.0))
+
+
 def fit_nonrigid(body, space: PoseSpace, fit: BodyFit, target: SurfaceTarget, cfg: FitConfig,
                  keypoints: KeypointTerm | None = None, progress=None) -> BodyFit:
     """Steps 2 and 3 of the module docstring: pose and shape to the surface, then free vertices."""
@@ -370,6 +391,7 @@ def fit_nonrigid(body, space: PoseSpace, fit: BodyFit, target: SurfaceTarget, cf
             {"params": [shape], "lr": 0.01},
         ]
     )
+    sched = _decay(opt, cfg.body_iters)
     stats = {}
     for it in range(cfg.body_iters):
         frac = it / max(cfg.body_iters - 1, 1)
@@ -378,13 +400,14 @@ def fit_nonrigid(body, space: PoseSpace, fit: BodyFit, target: SurfaceTarget, cf
         out = model()
         v = out.vertices[0]
         n = vertex_normals(v.detach(), faces)
-        e, stats = surface_energy(v, n, target, target.sample(cfg.samples), sigma)
+        e, stats = surface_energy(v, n, target, target.sample(cfg.samples), sigma, inside_weight=cfg.inside_weight)
         pr = space.prior(free, shape)
-        loss = e + 1e-4 * pr.total
+        loss = e + cfg.prior_weight * pr.total
         if keypoints is not None:
             loss = loss + 0.05 * keypoints(out.joints[0, :17], 0.015)
         loss.backward()
         opt.step()
+        sched.step()
         with torch.no_grad():
             shape.clamp_(0.0, 1.0)
         if progress:
@@ -408,6 +431,7 @@ def fit_nonrigid(body, space: PoseSpace, fit: BodyFit, target: SurfaceTarget, cf
             {"params": [shape], "lr": 0.003},
         ]
     )
+    sched = _decay(opt, cfg.free_iters)
     for it in range(cfg.free_iters):
         opt.zero_grad()
         out = model()
@@ -418,9 +442,10 @@ def fit_nonrigid(body, space: PoseSpace, fit: BodyFit, target: SurfaceTarget, cf
         couple = (w * (D**2).sum(-1)).mean() / cfg.coupling_sigma**2
         lap = (torch.sparse.mm(L, D) ** 2).sum(-1).mean() / cfg.laplacian_sigma**2
         pr = space.prior(free, shape)
-        loss = e + 0.05 * couple + 0.05 * lap + 1e-4 * pr.total
+        loss = e + 0.05 * couple + 0.05 * lap + cfg.prior_weight * pr.total
         loss.backward()
         opt.step()
+        sched.step()
         with torch.no_grad():
             shape.clamp_(0.0, 1.0)
         if progress:

@@ -54,7 +54,9 @@ FREE_BONES: dict[str, tuple[tuple[float, float, float], tuple[float, float, floa
 # Off-hinge rotation of the elbow (radians): forearm twist belongs to lowerarm02, which stays.
 _ELBOW_OFF_AXIS = (0.15, 0.4)  # (std, limit)
 _FLEX_RANGE = {"elbow": (-0.1, 2.7), "knee": (-0.05, 2.5)}
-# Phenotypes: a weak pull to the average body (0.5), and the valid range [0, 1].
+# Phenotypes (gender, age, muscle, weight, height, proportions): a weak pull to an average
+# adult (Anny's age 0.5 is a teenager, 0.67 a young adult, 1 old), and the valid range [0, 1].
+SHAPE_MEAN = (0.5, 0.8, 0.5, 0.5, 0.5, 0.5)
 SHAPE_STD = 0.35
 
 
@@ -144,5 +146,6 @@ class PoseSpace(torch.nn.Module):
         flex_over = torch.where(self.has_flex, torch.relu(lo - f) + torch.relu(f - hi), torch.zeros_like(f))
         # Walls 100x steeper than the Gaussian at one standard deviation.
         limits = 100.0 * ((over / 0.1) ** 2).sum() + 100.0 * ((flex_over / 0.1) ** 2).sum()
-        shp = (((shape - 0.5) / SHAPE_STD) ** 2).sum() + 100.0 * ((torch.relu(-shape) + torch.relu(shape - 1)) / 0.05).pow(2).sum()
+        mean = torch.tensor(SHAPE_MEAN, dtype=shape.dtype, device=shape.device)
+        shp = (((shape - mean) / SHAPE_STD) ** 2).sum() + 100.0 * ((torch.relu(-shape) + torch.relu(shape - 1)) / 0.05).pow(2).sum()
         return PriorTerms(gauss, limits, shp)
