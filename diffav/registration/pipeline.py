@@ -173,8 +173,9 @@ def _validate(cfg: RegisterConfig) -> None:
     check_writable_dir(cfg.out)
 
 
-def write_views(folder: Path, views, keypoints: np.ndarray | None = None) -> None:
-    """Write renders (sRGB PNG) and cameras of views; keypoints JSON beside orbit views."""
+def write_views(folder: Path, views, keypoints: np.ndarray | None = None, keypoint_cameras=None) -> None:
+    """Write renders (sRGB PNG) and cameras of views; the keypoints (found in
+    ``keypoint_cameras``, default the views' own) as a keypoint JSON beside them."""
     from diffav.io.atomic import write_json
     from diffav.io.images import linear_to_srgb8, write_png
     from diffav.registration.keypoints import keypoints_json
@@ -185,7 +186,7 @@ def write_views(folder: Path, views, keypoints: np.ndarray | None = None) -> Non
             write_png(folder / f"{v.camera.name}.png", linear_to_srgb8(v.rgb))
     write_json(folder / "cameras.json", [v.camera.to_dict() for v in views])
     if keypoints is not None:
-        write_json(folder / "keypoints.json", keypoints_json(keypoints, [v.camera for v in views]))
+        write_json(folder / "keypoints.json", keypoints_json(keypoints, keypoint_cameras or [v.camera for v in views]))
 
 
 def register_scan(cfg: RegisterConfig) -> RegistrationResult:
@@ -239,7 +240,7 @@ def register_scan(cfg: RegisterConfig) -> RegistrationResult:
             else:
                 kp = detect_keypoints([v.rgb for v in orbit])
                 kp_source = "mediapipe 0.10.14 pose (model_complexity 1)"
-            write_views(out / "views" / "orbit", orbit, kp)
+            write_views(out / "views" / "orbit", orbit, kp, cams)
             term = fitting.KeypointTerm(cams, kp)
             found = int(term.valid.sum())
             if found < 2:

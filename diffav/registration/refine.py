@@ -37,8 +37,8 @@ class RefineConfig:
         surface_weight: weight of the scan-surface energy.
     """
 
-    iters: int = 12
-    views: int = 8
+    iters: int = 10
+    views: int = 4
     views_per_step: int = 2
     res: int = 128
     spp: int = 2
