@@ -1,0 +1,345 @@
+"""The photo -> avatar job: input files and their errors, the body and camera fit on synthetic
+photos with known body and camera, partial maps, the garment parser, refinement and the whole
+``diffav avatar`` command (tiny untrained completion models: the pipeline, not its quality)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from diffav.errors import InputError, MissingDependencyError
+
+ROOT = Path(__file__).resolve().parents[1]
+PHOTOS = ROOT.parent / "shared" / "data" / "photos"
+# MediaPipe 0.10.14's COCO-17 keypoints of ryota.png (512 x 512), so the real-photo test runs
+# without the optional extra.
+RYOTA_KEYPOINTS = [
+    [246.9, 77.0, 1], [256.0, 67.4, 1], [238.0, 67.5, 1], [265.1, 71.7, 1], [231.9, 72.8, 1], [293.3, 129.8, 1],
+    [210.0, 132.6, 1], [311.8, 200.7, 1], [190.3, 201.8, 1], [336.0, 257.4, 1], [169.0, 258.0, 1], [277.4, 261.2, 1],
+    [228.8, 262.3, 1], [287.3, 356.1, 1], [227.3, 357.7, 1], [289.7, 432.1, 1], [229.5, 435.0, 1],
+]
+FAST_FIT = dict(camera_iters=40, keypoint_iters=120, silhouette_iters=20, silhouette_res=128)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def synth(backend, body, tmp_path_factory):
+    """A synthetic photo (seed 1, subject 3, 192 pixels) and its files."""
+    from diffav.photo.synthetic import synthetic_photo
+
+    sp = synthetic_photo(body, seed=1, index=3, res=192, spp=8)
+    return sp, sp.write(tmp_path_factory.mktemp("synth_photo"))
+
+
+@pytest.fixture(scope="module")
+def fitted(synth, body):
+    from diffav.photo.fit import FitConfig, fit_body
+
+    sp, _ = synth
+    return fit_body(body, sp.keypoints, sp.camera.K, 192, 192, sp.mask, [], FitConfig(**FAST_FIT))
+
+
+def _photo(tmp_path, img, name="p.png"):
+    from PIL import Image
+
+    path = tmp_path / name
+    Image.fromarray(img).save(path)
+    return path
+
+
+# ------------------------------------------------------------------------------ inputs
+
+
+def test_keypoint_layouts(tmp_path):
+    from diffav.photo.inputs import KEYPOINT_NAMES, Photo, load_keypoints
+
+    photo = Photo(np.zeros((100, 80, 3), np.float32), None, "p.png", (80, 100))
+    body25 = np.zeros((25, 3))
+    body25[:, 0] = np.arange(25)
+    body25[:, 1] = 50
+    body25[:, 2] = 0.9
+    (tmp_path / "op.json").write_text(json.dumps({"people": [{"pose_keypoints_2d": body25.ravel().tolist()}]}))
+    kp, warn = load_keypoints(tmp_path / "op.json", photo)
+    assert kp.shape == (len(KEYPOINT_NAMES), 3) and not warn
+    # BODY_25: 5 is the left shoulder, 2 the right one, 21 the left heel.
+    assert kp[KEYPOINT_NAMES.index("left_shoulder"), 0] == 5 and kp[KEYPOINT_NAMES.index("right_shoulder"), 0] == 2
+    assert kp[KEYPOINT_NAMES.index("left_heel"), 0] == 21
+    # COCO-17 with visibility flags (0 unlabelled -> confidence 0, 2 -> 1).
+    coco = [[10 + i, 20, 2 if i != 3 else 0] for i in range(17)]
+    (tmp_path / "coco.json").write_text(json.dumps({"annotations": [{"keypoints": sum(coco, [])}]}))
+    kp, _ = load_keypoints(tmp_path / "coco.json", photo)
+    assert kp[3, 2] == 0 and kp[4, 2] == 1 and kp[17:, 2].max() == 0
+    # OpenPose COCO-18: the neck (1) is dropped, the left eye is 15.
+    c18 = np.tile([[30.0, 40.0, 1.0]], (18, 1))
+    c18[15, 0] = 77
+    (tmp_path / "c18.json").write_text(json.dumps({"people": [{"pose_keypoints_2d": c18.ravel().tolist()}]}))
+    kp, _ = load_keypoints(tmp_path / "c18.json", photo)
+    assert kp[KEYPOINT_NAMES.index("left_eye"), 0] == 77
+
+
+def test_several_people_in_keypoints_takes_the_largest(tmp_path):
+    from diffav.photo.inputs import Photo, load_keypoints
+
+    photo = Photo(np.zeros((300, 300, 3), np.float32), None, "p.png", (300, 300))
+    small = [[10 + i, 10 + i, 1] for i in range(17)]
+    big = [[100 + 5 * i, 50 + 10 * i, 1] for i in range(17)]
+    (tmp_path / "k.json").write_text(json.dumps({"people": [{"pose_keypoints_2d": sum(small, [])}, {"pose_keypoints_2d": sum(big, [])}]}))
+    kp, warn = load_keypoints(tmp_path / "k.json", photo)
+    assert kp[0, 0] == 100 and len(warn) == 1 and "2 people" in warn[0] and "[10, 10, 26, 26]" in warn[0]
+
+
+def test_several_people_in_the_mask_warns_with_boxes():
+    from diffav.photo.inputs import largest_person
+
+    mask = np.zeros((200, 200), bool)
+    mask[20:180, 20:60] = True  # the person
+    mask[50:150, 120:150] = True  # somebody else
+    keep, warn = largest_person(mask, None)
+    assert keep[100, 40] and not keep[100, 130]
+    assert len(warn) == 1 and "[120, 50, 149, 149]" in warn[0]
+
+
+@pytest.mark.parametrize("case", ["not_image", "too_small", "mask_size", "corrupt_json", "no_person", "folder"])
+def test_bad_inputs_one_line(tmp_path, case):
+    from diffav.photo.inputs import load_keypoints, load_mask, load_photo
+    from diffav.photo.pipeline import PhotoAvatarConfig, gather_evidence
+
+    img = np.full((128, 96, 3), 90, np.uint8)
+    path = _photo(tmp_path, img)
+    with pytest.raises(InputError) as exc:
+        if case == "not_image":
+            (tmp_path / "x.jpg").write_bytes(b"this is no jpeg")
+            load_photo(tmp_path / "x.jpg")
+        elif case == "too_small":
+            load_photo(_photo(tmp_path, np.zeros((40, 30, 3), np.uint8), "small.png"))
+        elif case == "folder":
+            load_photo(tmp_path)
+        elif case == "mask_size":
+            load_mask(_photo(tmp_path, np.zeros((64, 64), np.uint8), "m.png"), load_photo(path))
+        elif case == "corrupt_json":
+            (tmp_path / "k.json").write_text('{"people": [ {"pose_keypoints_2d": [1, 2,')
+            load_keypoints(tmp_path / "k.json", load_photo(path))
+        elif case == "no_person":
+            mask = _photo(tmp_path, np.zeros((128, 96), np.uint8), "m.png")
+            (tmp_path / "k.json").write_text(json.dumps({"keypoints": [[40, 10 + 5 * i, 1] for i in range(17)]}))
+            gather_evidence(load_photo(path), PhotoAvatarConfig(photo=str(path), mask=str(mask), keypoints=str(tmp_path / "k.json")))
+    msg = str(exc.value)
+    assert "\n" not in msg and str(tmp_path) in msg
+    expect = {"not_image": "not an image", "too_small": "too small", "mask_size": "64x64 but the photo is 96x128",
+              "corrupt_json": "corrupt keypoint JSON", "no_person": "no person found", "folder": "is a folder"}[case]
+    assert expect in msg
+
+
+def test_missing_mediapipe_names_the_extra(tmp_path, monkeypatch):
+    import diffav.photo.detect as detect
+    from diffav.photo.inputs import load_photo
+    from diffav.photo.pipeline import PhotoAvatarConfig, gather_evidence
+
+    monkeypatch.setattr(detect, "mediapipe_available", lambda: False)
+    path = _photo(tmp_path, np.full((128, 96, 3), 90, np.uint8))
+    with pytest.raises(MissingDependencyError, match=r"diffav\[photo\]"):
+        gather_evidence(load_photo(path), PhotoAvatarConfig(photo=str(path)))
+
+
+def test_cut_off_person_warns_and_goes_on(synth, tmp_path):
+    from diffav.photo.inputs import load_photo
+    from diffav.photo.pipeline import PhotoAvatarConfig, gather_evidence
+
+    sp, _ = synth
+    ys = np.nonzero(sp.mask.any(1))[0]
+    cut = (ys.min() + ys.max()) // 2 + 30  # through the thighs
+    path = _photo(tmp_path, np.ascontiguousarray(sp.srgb8[:cut]))
+    mask = _photo(tmp_path, (sp.mask[:cut] * 255).astype(np.uint8), "m.png")
+    kp = [[float(x), float(y), 1.0 if y < cut else 0.0] for x, y, _ in sp.keypoints[:17]]
+    (tmp_path / "k.json").write_text(json.dumps({"keypoints": kp}))
+    ev = gather_evidence(load_photo(path), PhotoAvatarConfig(photo=str(path), mask=str(mask), keypoints=str(tmp_path / "k.json")))
+    assert ev.cut_off == ["bottom"] and any("cut off by the frame" in w for w in ev.warnings)
+
+
+def test_rgba_cut_out_serves_as_mask(tmp_path):
+    from diffav.photo.inputs import load_photo
+
+    img = np.zeros((128, 128, 4), np.uint8)
+    img[..., :3] = 120
+    img[20:110, 40:90, 3] = 255
+    p = load_photo(_photo(tmp_path, img))
+    assert p.alpha is not None and (p.alpha > 0.5).sum() == 90 * 50
+
+
+# ------------------------------------------------------------------------------ fit
+
+
+def test_fit_recovers_synthetic_body_and_camera(synth, fitted, body):
+    """Tolerances: keypoints within 2 px (192-px photo); silhouette IoU >= 0.9 after the
+    silhouette stage and better than before it; the body's orientation relative to the camera
+    within 8 degrees; its depth within 10 %; joints within 6 cm after aligning the hips."""
+    import roma
+
+    sp, _ = synth
+    m = fitted.metrics
+    assert m["keypoint_error_px"]["silhouette"] < 2.0
+    assert m["silhouette_iou"]["silhouette"] >= 0.9 > m["silhouette_iou"]["keypoints"]
+    with torch.no_grad():
+        gt = body(pose=torch.from_numpy(sp.pose)[None], shape=torch.from_numpy(sp.shape)[None]).joints[0].numpy()
+    jg = gt @ sp.camera.R.T + sp.camera.t
+    jf = fitted.joints @ fitted.camera.R.T + fitted.camera.t
+    hips_g, hips_f = jg[11:13].mean(0), jf[11:13].mean(0)
+    assert abs(hips_f[2] / hips_g[2] - 1) < 0.10
+    assert np.linalg.norm((jg - hips_g) - (jf - hips_f), axis=1).mean() < 0.06
+
+    def cam_from_body(cam, pose):
+        return cam.R @ roma.rotvec_to_rotmat(torch.as_tensor(pose[0], dtype=torch.float64)).numpy()
+
+    d = cam_from_body(sp.camera, sp.pose).T @ cam_from_body(fitted.camera, fitted.pose)
+    assert math.degrees(math.acos(np.clip((np.trace(d) - 1) / 2, -1, 1))) < 8.0
+
+
+def test_partial_maps_never_take_background(synth, fitted, body):
+    from diffav.photo.partial import photo_partial_maps
+
+    sp, _ = synth
+    img = sp.srgb8.astype(np.float32) / 255.0
+    img[~sp.mask] = (1.0, 0.0, 1.0)  # magenta background
+    pm = photo_partial_maps(img, sp.mask, body, fitted.clothed_vertices, fitted.camera, 64, sp.labels)
+    assert pm.coverage > 0.15
+    tex = pm.texture[pm.visibility]
+    magenta = (tex[:, 0] > 0.6) & (tex[:, 1] < 0.25) & (tex[:, 2] > 0.6)
+    assert magenta.mean() < 0.002
+    seen = pm.segmentation[pm.visibility]
+    assert seen.max() <= 6 and (seen > 0).mean() > 0.95 and pm.segmentation[~pm.visibility].max() == 0
+    assert pm.confidence[~pm.visibility].max() == 0 and pm.confidence[pm.visibility].min() > 0.2
+
+
+# ------------------------------------------------------------------------------ the command
+
+
+def test_avatar_command_end_to_end_with_refinement(synth, tiny_models, tmp_path):
+    from diffav.cli.avatar_cmd import main
+
+    sp, files = synth
+    out = tmp_path / "out"
+    rc = main([str(files["photo"]), "--out", str(out), "--mask", str(files["mask"]), "--keypoints", str(files["keypoints"]),
+               "--labels", str(files["labels"]), "--models", str(tiny_models), "--focal-px", str(sp.camera.K[0, 0]),
+               "--keypoint-iters", "80", "--silhouette-iters", "8", "--silhouette-res", "96", "--refine", "--refine-iters", "12",
+               "--views", "3", "--turntable-res", "64", "--spp", "4", "--texture-size", "128", "--repose", "walk",
+               "--reshape", "weight=0.9", "--no-progress"])
+    assert rc == 0
+    for name in ("avatar.glb", "avatar.obj", "avatar.mtl", "avatar.png", "texture.png", "segmentation.png", "displacement.exr",
+                 "fit.json", "report.json", "report.png", "turntable.gif", "repose.gif", "reshape.gif", "partial_texture.png"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    fit = json.loads((out / "fit.json").read_text())
+    assert fit["camera"]["width"] == 192 and len(fit["pose"]) == 104 and set(fit["shape"]) >= {"height", "weight"}
+    assert np.allclose(fit["camera"]["K"][0][0], sp.camera.K[0, 0])
+    rep = json.loads((out / "report.json").read_text())
+    m = rep["metrics"]
+    assert m["refined"]["mae"] < m["rerender"]["mae"] and m["refined"]["psnr"] > m["rerender"]["psnr"]
+    assert set(rep["timings_s"]) >= {"fit", "partial maps", "completion", "export", "animations", "total"}
+
+
+def test_avatar_command_bad_input_exit_2(tmp_path, capsys):
+    from diffav.cli.avatar_cmd import main
+
+    (tmp_path / "x.png").write_text("no image")
+    assert main([str(tmp_path / "x.png"), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not an image" in err[0]
+
+
+def test_pose_and_reshape_options_checked_first(tmp_path):
+    from diffav.photo.animate import load_pose_frames, parse_reshape
+
+    with pytest.raises(InputError, match="unknown phenotype"):
+        parse_reshape("fatness=0.3")
+    with pytest.raises(InputError, match=r"in \[0, 1\]"):
+        parse_reshape("weight=3")
+    (tmp_path / "p.json").write_text(json.dumps({"pose": [[0, 0, 0]] * 5}))
+    with pytest.raises(InputError, match="104"):
+        load_pose_frames(tmp_path / "p.json", 104)
+
+
+# ------------------------------------------------------------------------------ parser
+
+
+def test_parser_trains_saves_and_parses(synth, tmp_path):
+    from diffav.photo.parser import GarmentParser
+
+    sys.path.insert(0, str(ROOT / "train"))
+    import train_parser
+
+    sp, _ = synth
+    for i in range(2):  # a dataset folder of two views, as 'diffav dataset build' writes them
+        v = tmp_path / "ds" / "subjects" / f"s{i}" / "frontal" / "000"
+        v.mkdir(parents=True)
+        _photo(v, sp.srgb8, "rgb.png")
+        _photo(v, (sp.mask * 255).astype(np.uint8), "mask.png")
+        _photo(v, sp.labels.astype(np.uint8), "segmentation.png")
+    weights = tmp_path / "parser.safetensors"
+    summary = train_parser.train(train_parser.parse_args(["--data", str(tmp_path / "ds"), "--test", str(tmp_path / "ds"), "--out", str(weights),
+                                                          "--steps", "2", "--batch", "2", "--crop", "64", "--width", "8", "--log-every", "1"]))
+    assert summary["steps"] == 2 and 0.0 <= summary["held_out"]["miou"] <= 1.0
+    parser = GarmentParser.load(weights)
+    lab = parser.parse(sp.srgb8 / 255.0, sp.mask)
+    assert lab.shape == sp.mask.shape and lab[~sp.mask].max() == 0 and lab[sp.mask].min() >= 1 and lab.max() <= 6
+    weights.write_bytes(weights.read_bytes()[:100])
+    with pytest.raises(InputError, match="not a readable safetensors"):
+        GarmentParser.load(weights)
+
+
+def test_shipped_parser_labels_synthetic_photo(synth):
+    """The shipped parser on a synthetic photo it has not seen: most person pixels right."""
+    from diffav.photo.parser import GarmentParser, miou, shipped_parser_path
+
+    if not shipped_parser_path().is_file():
+        pytest.skip(f"no shipped garment parser at {shipped_parser_path()} (train/train_parser.py writes it)")
+    sp, _ = synth
+    lab = GarmentParser.load(shipped_parser_path()).parse(sp.srgb8 / 255.0, sp.mask)
+    assert miou(lab, sp.labels, 7)[0] > 0.4
+
+
+# ------------------------------------------------------------------------------ MediaPipe and the real photo
+
+
+def test_mediapipe_finds_synthetic_person(synth):
+    from diffav.photo.detect import detect_person, mediapipe_available
+
+    if not mediapipe_available():
+        pytest.skip("mediapipe is not installed (pip install 'diffav[photo]', in an environment without the train extra)")
+    sp, _ = synth
+    det = detect_person(sp.srgb8)
+    assert det.found
+    iou = (det.mask & sp.mask).sum() / (det.mask | sp.mask).sum()
+    assert iou > 0.7
+    seen = det.keypoints[:17, 2] > 0.5
+    err = np.linalg.norm(det.keypoints[:17, :2] - sp.keypoints[:17, :2], axis=1)[seen]
+    assert np.median(err) < 0.05 * 192
+
+
+def test_real_photo_end_to_end(tiny_models, tmp_path, backend):
+    """ryota.png (PIFu's sample, MIT) with its mask: report.png is written and the fit holds."""
+    from diffav.completion.model import shipped_models_dir
+    from diffav.photo.fit import FitConfig
+    from diffav.photo.pipeline import PhotoAvatarConfig, run_photo_avatar
+
+    if not (PHOTOS / "ryota.png").is_file():
+        pytest.skip(f"no real photos at {PHOTOS}")
+    (tmp_path / "k.json").write_text(json.dumps({"keypoints": RYOTA_KEYPOINTS}))
+    models = shipped_models_dir() if (shipped_models_dir() / "texture.safetensors").is_file() else tiny_models
+    cfg = PhotoAvatarConfig(photo=str(PHOTOS / "ryota.png"), out=str(tmp_path / "out"), mask=str(PHOTOS / "ryota_mask.png"),
+                            keypoints=str(tmp_path / "k.json"), models=str(models), views=2, turntable_res=96, spp=4,
+                            texture_size=256, max_side=384, progress=False)
+    rep = run_photo_avatar(cfg, FitConfig(camera_iters=40, keypoint_iters=120, silhouette_iters=12, silhouette_res=128))
+    assert (tmp_path / "out" / "report.png").stat().st_size > 10000
+    assert rep["metrics"]["fit"]["silhouette_iou"] > 0.8 and rep["metrics"]["fit"]["keypoint_error_px"] < 8.0
