@@ -125,6 +125,7 @@ NESTED = {
 MODULES = {
     "train": "diffav.cli.train_cmd",
     "complete": "diffav.cli.complete_cmd",
+    "avatar": "diffav.cli.avatar_cmd",
 }
 DESCRIPTION = (
     "diffav: 360-degree textured avatars in a body model's UV space, rendered with Mitsuba 3. "
