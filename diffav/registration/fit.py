@@ -109,6 +109,11 @@ class BodyFit:
         A = None if self.free_vertices is None else self.free_vertices @ R.T
         return BodyFit(self.free.clone(), orient, R @ self.transl, self.shape.clone(), A, dict(self.history))
 
+    def moved(self, delta: torch.Tensor) -> "BodyFit":
+        """The same body translated by ``delta`` (3,) metres."""
+        A = None if self.free_vertices is None else self.free_vertices + delta.to(self.free_vertices.dtype)
+        return BodyFit(self.free.clone(), self.orient.clone(), self.transl + delta, self.shape.clone(), A, dict(self.history))
+
     def facing_yaw(self) -> float:
         """Yaw (radians) of the direction the body faces (+Z is 0)."""
         import roma
@@ -195,7 +200,7 @@ def fit_keypoints(body, space: PoseSpace, term: KeypointTerm, scan_centre: np.nd
             loss = term(out.joints[0, :17], 0.1)
             loss.backward()
             opt.step()
-        e = float(loss)
+        e = float(loss.detach())
         if best is None or e < best[0]:
             best = (e, orient.detach().clone(), transl.detach().clone())
         if progress:
@@ -300,7 +305,12 @@ def surface_energy(verts: torch.Tensor, normals: torch.Tensor, target: SurfaceTa
     s2 = sigma**2
     # Scan -> mesh: nearest mesh vertex, point-to-plane with a little point-to-point (so
     # points cannot slide freely along the surface).
-    _, idx = cKDTree(vd).query(samples)
+    # Pairs farther apart than this carry no weight under GM; bounding the search keeps far
+    # queries (a poor start) cheap.
+    bound = max(8 * sigma, 0.05)
+    d1, idx = cKDTree(vd).query(samples, distance_upper_bound=bound)
+    near1 = torch.from_numpy(np.isfinite(d1))
+    idx = np.minimum(idx, len(vd) - 1)
     idx_t = torch.from_numpy(idx)
     p = torch.from_numpy(samples)
     r = p - verts[idx_t]
@@ -309,23 +319,26 @@ def surface_energy(verts: torch.Tensor, normals: torch.Tensor, target: SurfaceTa
     e_s2m = along**2 + S2M_TANGENTIAL * ((r**2).sum(-1) - along**2)
     # Scan point outside the mesh (along > 0): the mesh is inside the scan there.
     w_s2m = torch.where(along > 0, inside_weight, 1.0)
-    s2m = (_gm(e_s2m, s2) * w_s2m).mean()
+    # A pair beyond the bound costs what GM saturates to (1).
+    s2m = torch.where(near1, _gm(e_s2m, s2) * w_s2m, torch.ones_like(e_s2m)).mean()
     # Mesh -> scan: nearest scan point; only where the normals agree (no body vertex is pulled
     # onto a surface it does not face: mouth interior, hands against hips).
-    d, j = target.tree.query(vd)
-    j_t = torch.from_numpy(j)
+    d, j = target.tree.query(vd, distance_upper_bound=bound)
+    near2 = torch.from_numpy(np.isfinite(d))
+    j_t = torch.from_numpy(np.minimum(j, len(target.points) - 1))
     q = target.t_points[j_t]
     m = target.t_normals[j_t]
     r2 = verts - q
     along2 = (r2 * m).sum(-1)
     e_m2s = along2**2 + M2S_TANGENTIAL * ((r2**2).sum(-1) - along2**2)
-    agree = (normals.detach() * m).sum(-1) > 0.3
+    agree = ((normals.detach() * m).sum(-1) > 0.3) & near2
     if vertex_mask is not None:
         agree = agree & vertex_mask
     w = agree.float() * torch.where(along2 < 0, inside_weight, 1.0)
     m2s = (_gm(e_m2s, s2) * w).sum() / w.sum().clamp_min(1.0)
-    stats = {"scan_to_mesh": float(np.sqrt(e_s2m.detach().clamp_min(0)).mean()),
-             "mesh_to_scan": float(np.sqrt(e_m2s.detach().clamp_min(0))[agree].mean()) if bool(agree.any()) else float("nan")}
+    with torch.no_grad():
+        stats = {"scan_to_mesh": float(e_s2m.clamp_min(0).sqrt()[near1].mean()) if bool(near1.any()) else float("nan"),
+                 "mesh_to_scan": float(e_m2s.clamp_min(0).sqrt()[agree].mean()) if bool(agree.any()) else float("nan")}
     return s2m + m2s, stats
 
 

@@ -256,10 +256,15 @@ def register_scan(cfg: RegisterConfig) -> RegistrationResult:
         with st("nonrigid"):
             fit = fitting.fit_nonrigid(body, space, fit, target, f, keypoints=term, progress=st.tick)
 
-        # Face the body along +Z: turn the scan and the fit about the vertical axis.
+        # Into the body's frame: turn the scan and the fit about the vertical axis so the body
+        # faces +Z, then move both so the body's root is at the origin (no translation left,
+        # as registration.npz has none: body(pose, shape, offsets) gives its vertices).
         yaw = fit.facing_yaw()
         scan = scan.rotated_about_y(-yaw)
         fit = fit.rotated_about_y(-yaw)
+        shift = fit.transl.double().numpy()
+        scan = scan.transformed(np.eye(3), -shift)
+        fit = fit.moved(-fit.transl)
         target = fitting.SurfaceTarget(scan.vertices, scan.faces, seed=f.seed)
         scan_query = MeshQuery(scan.vertices, scan.faces, k=6)
         before = metrics.scan_to_registration(scan.vertices, scan.faces, fit.free_vertices.numpy(), faces, n=20000)

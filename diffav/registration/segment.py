@@ -30,7 +30,7 @@ SOURCES = ("face_labels", "user", "colour-clusters")
 # Depth agreement for a texel to count as seen (metres), and the Potts weight relative to the
 # unary's -log(vote share).
 DEPTH_TOLERANCE = 0.015
-POTTS_WEIGHT = 0.6
+POTTS_WEIGHT = 2.0
 CLUSTERS = 6
 
 
