@@ -49,11 +49,12 @@ def subject(tmp_path_factory):
 
 def _obj(path):
     v, f = [], []
-    for line in open(path):
-        if line.startswith("v "):
-            v.append([float(x) for x in line.split()[1:4]])
-        elif line.startswith("f "):
-            f.append([int(c.split("/")[0]) - 1 for c in line.split()[1:4]])
+    with open(path) as fh:
+        for line in fh:
+            if line.startswith("v "):
+                v.append([float(x) for x in line.split()[1:4]])
+            elif line.startswith("f "):
+                f.append([int(c.split("/")[0]) - 1 for c in line.split()[1:4]])
     return np.asarray(v), np.asarray(f)
 
 
@@ -221,7 +222,7 @@ def test_pose_prior_holds_generated_poses_and_rejects_broken_knees(subject, body
 
 
 def test_registration_recovers_the_generated_body(registered):
-    out, result = registered
+    _, result = registered
     m = result.report["metrics"]
     gt = m["ground_truth"]
     assert gt["vertex_to_vertex"]["mean_mm"] < V2V_MM, gt
@@ -239,7 +240,7 @@ def test_registered_folder_is_a_subject_dataset_build_reads(registered, body):
     from diffav.io.images import read_exr, read_image, read_label_map
     from diffav.uv import DisplacementCodec
 
-    out, result = registered
+    out, _ = registered
     for name in ("scan.obj", "scan.mtl", "scan.png", "scan_face_labels.npy", "gt_texture.png", "gt_segmentation.png",
                  "gt_displacement.exr", "registration.npz", "params.json", "contact_sheet.png", "register.json"):
         assert (out / name).is_file(), name
@@ -273,7 +274,7 @@ def test_registered_folder_is_a_subject_dataset_build_reads(registered, body):
     # on the registered vertices, its UVs inside the layout.
     from diffav.registration.closest import MeshQuery
 
-    v, f = _obj(out / "scan.obj")
+    v, _ = _obj(out / "scan.obj")
     assert 1.3 < np.ptp(v[:, 1]) < 2.1
     d = MeshQuery(reg["vertices"], body.faces.numpy()).query(v[::10]).distance
     assert np.median(d) < 0.003
@@ -281,7 +282,7 @@ def test_registered_folder_is_a_subject_dataset_build_reads(registered, body):
 
 
 def test_body_faces_plus_z_after_registration(registered):
-    out, result = registered
+    _, result = registered
     # A generated body faces +Z already: the turn is (close to) none, and the nose is in front.
     M = np.asarray(result.report["input"]["to_world"])
     assert abs(math.atan2(M[0, 2], M[0, 0])) < 0.15

@@ -30,10 +30,10 @@ def format_summary(result) -> str:
     m = r["metrics"]
     s2r = m["scan_to_registration"]
     lines = [
-        f"register: {r['input']['scan']} -> {r['id']} in {r['seconds_total']:.1f} s "
-        f"(units {r['input']['units']}, up {r['input']['up']}, keypoints in {r['input']['keypoint_views_found']} views)",
-        f"scan-to-registration: mean {s2r['mean_mm']:.2f} mm, p95 {s2r['p95_mm']:.2f} mm "
-        f"(before refinement {m['scan_to_registration_before_refinement']['mean_mm']:.2f} mm)",
+        (f"register: {r['input']['scan']} -> {r['id']} in {r['seconds_total']:.1f} s "
+         f"(units {r['input']['units']}, up {r['input']['up']}, keypoints in {r['input']['keypoint_views_found']} views)"),
+        (f"scan-to-registration: mean {s2r['mean_mm']:.2f} mm, p95 {s2r['p95_mm']:.2f} mm "
+         f"(before refinement {m['scan_to_registration_before_refinement']['mean_mm']:.2f} mm)"),
     ]
     gt = m.get("ground_truth")
     if gt:

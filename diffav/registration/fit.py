@@ -97,7 +97,7 @@ class BodyFit:
         with torch.no_grad():
             return body(pose=self.pose(space), shape=self.shape[None], transl=self.transl[None])
 
-    def rotated_about_y(self, yaw: float) -> "BodyFit":
+    def rotated_about_y(self, yaw: float) -> BodyFit:
         """The same body turned by ``yaw`` about the world's vertical axis through the origin
         (as :meth:`InputScan.rotated_about_y` turns the scan)."""
         import roma
@@ -109,7 +109,7 @@ class BodyFit:
         A = None if self.free_vertices is None else self.free_vertices @ R.T
         return BodyFit(self.free.clone(), orient, R @ self.transl, self.shape.clone(), A, dict(self.history))
 
-    def moved(self, delta: torch.Tensor) -> "BodyFit":
+    def moved(self, delta: torch.Tensor) -> BodyFit:
         """The same body translated by ``delta`` (3,) metres."""
         A = None if self.free_vertices is None else self.free_vertices + delta.to(self.free_vertices.dtype)
         return BodyFit(self.free.clone(), self.orient.clone(), self.transl + delta, self.shape.clone(), A, dict(self.history))

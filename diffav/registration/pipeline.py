@@ -9,7 +9,6 @@ stitch their labels by graph cut; metrics; contact sheet; write.
 from __future__ import annotations
 
 import json
-import math
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field

@@ -18,7 +18,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from diffav.registration.fit import BodyFit, SurfaceTarget, surface_energy, uniform_laplacian
+from diffav.registration.fit import (
+    BodyFit,
+    SurfaceTarget,
+    surface_energy,
+    uniform_laplacian,
+)
 
 
 @dataclass

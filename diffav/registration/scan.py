@@ -128,7 +128,7 @@ class InputScan:
             meshes.append(RenderMesh(self.vertices[used], local.reshape(-1, 3), name=f"{name}_{i}", **kw))
         return meshes
 
-    def transformed(self, R: np.ndarray, t: np.ndarray) -> "InputScan":
+    def transformed(self, R: np.ndarray, t: np.ndarray) -> InputScan:
         """The scan moved by x -> R x + t (R a rotation)."""
         R = np.asarray(R, np.float64)
         t = np.asarray(t, np.float64)
@@ -136,7 +136,7 @@ class InputScan:
         M[:3, :3], M[:3, 3] = R, t
         return replace(self, vertices=self.vertices @ R.T + t, to_world=M @ self.to_world)
 
-    def rotated_about_y(self, yaw: float) -> "InputScan":
+    def rotated_about_y(self, yaw: float) -> InputScan:
         """The scan turned by ``yaw`` radians about the vertical axis through the origin."""
         c, s = np.cos(yaw), np.sin(yaw)
         return self.transformed(np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]), np.zeros(3))

@@ -127,7 +127,7 @@ def graph_cut(votes_map: np.ndarray, layout: np.ndarray, potts: float = POTTS_WE
     require("maxflow", "register", "the graph-cut segmentation", "PyMaxflow")
     from maxflow.fastmin import aexpansion_grid
 
-    H, W, L = votes_map.shape
+    L = votes_map.shape[-1]
     eps = 0.05
     share = (votes_map + eps) / (votes_map.sum(-1, keepdims=True) + eps * L)
     unary = -np.log(share)
