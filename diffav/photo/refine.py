@@ -1,12 +1,19 @@
-"""``--refine``: make the avatar match its photo through the differentiable renderer.
+"""``--refine``: make the avatar match its photo.
 
-The texels the photo sees are optimised freely; the others are anchored to the completion (the
-photo says nothing about them, and the gradient that leaks into them through texture filtering
-must not drag them away). A small correction of the camera (rotation and translation in the
-camera frame) and of the pose (the fit's parameters, kept near the fitted values) absorbs what
-the silhouette fit left. The render is lit the way the re-render check lights it: an even white
-dome (:mod:`diffav.photo.flat`), since the texture carries the photo's
-shading.
+Two phases, each where its gradient is clean:
+
+1. Geometry. Mitsuba's differentiable silhouette of the avatar (its clothed surface, through
+   :class:`~diffav.render.bridge.DiffRenderer`, edge gradients by projective sampling) against the
+   person mask moves a small camera correction (rotation and translation in the camera frame),
+   the fit's pose parameters and a per-part clothing thickness on top of the completion's
+   offsets, each held near where it started.
+2. Texture, by deferred shading through the renderer's exact passes: the refined avatar's UV pass
+   says which texel every photo pixel sees, and a path-traced render of the avatar in white under
+   the even light of the check (:mod:`diffav.photo.flat`) gives each pixel's shading S. The visible
+   texels are then solved so that S x texture reproduces the photo (least squares over the pixels
+   away from the silhouette), while unseen texels are anchored to the completion. Optimising the
+   texture through noisy Monte Carlo gradients instead left the noise in the texture (SSIM fell)
+   at the sample counts a CPU affords; with S fixed this is exact and takes a second.
 """
 
 from __future__ import annotations
@@ -21,20 +28,23 @@ import torch
 @dataclass
 class RefineConfig:
     """Attributes:
-    iters: optimisation steps. res: long side of the renders, pixels. spp: samples per pixel.
-    lr_texture: Adam step of the texture (linear RGB). lr_camera, lr_pose: of the corrections.
-    anchor: weight holding unseen texels to the completion. correction_std: prior std of the
-        camera rotation (radians) and translation (metres) and of the pose parameters.
+    iters: geometry steps. res: long side of the silhouette renders, pixels. spp: their samples.
+    lr_camera, lr_pose, lr_thickness: Adam steps of the camera (radians, metres), pose and
+        per-part clothing thickness (metres) corrections. correction_std: their prior std.
+    texture_iters: texture solver steps. shading_spp: samples of the white shading render.
+    anchor: weight holding unseen texels to the completion.
     """
 
     iters: int = 40
-    res: int = 256
-    spp: int = 4
-    lr_texture: float = 0.03
-    lr_camera: float = 0.002
-    lr_pose: float = 0.005
-    anchor: float = 10.0
+    res: int = 192
+    spp: int = 2
+    lr_camera: float = 0.004
+    lr_pose: float = 0.01
+    lr_thickness: float = 0.002
     correction_std: float = 0.02
+    texture_iters: int = 60
+    shading_spp: int = 16
+    anchor: float = 1.0
 
 
 @dataclass
@@ -47,51 +57,26 @@ class Refined:
     info: dict
 
 
-def _srgb(x: torch.Tensor) -> torch.Tensor:
-    x = x.clamp(0.0, 1.0)
-    return torch.where(x <= 0.0031308, 12.92 * x, 1.055 * x.clamp(min=0.0031308).pow(1 / 2.4) - 0.055)
-
-
-def refine_avatar(avatar, partial, photo, mask: np.ndarray, fit, body, cfg: RefineConfig | None = None,
-                  check_spp: int = 16) -> Refined:
-    """Refine texture, camera and pose against the photo (see the module docstring).
-
-    Args:
-        avatar: the assembled :class:`~diffav.avatar.assemble.Avatar` (its texture is refined).
-        partial: the :class:`~diffav.photo.partial.PhotoPartial` at any resolution (which texels are seen).
-        photo: the :class:`~diffav.photo.inputs.Photo`; mask: its (H, W) person mask.
-        fit: the :class:`~diffav.photo.fit.BodyFit`. check_spp: samples per pixel of the check after.
-    """
+def refine_geometry(avatar, mask: np.ndarray, fit, body, cfg: RefineConfig):
+    """Phase 1 (see the module docstring). Returns (vertices (V, 3), offsets (V, 3), rest
+    vertices, pose (J, 3), camera, state, info)."""
     import cv2
     import roma
 
     from diffav.avatar.assemble import avatar_render_mesh
-    from diffav.io.images import linear_to_srgb, srgb_to_linear
     from diffav.photo.prior import PoseSpace
     from diffav.render.bridge import DiffRenderConfig, DiffRenderer
     from diffav.render.camera import Camera
-    from diffav.photo.flat import flat_preset, photo_background, rerender_flat
 
-    cfg = cfg or RefineConfig()
-    t0 = time.perf_counter()
     H, W = mask.shape
     s = cfg.res / max(H, W)
     sw, sh = max(8, round(W * s)), max(8, round(H * s))
     cam = fit.camera.resized(sw, sh)
     cam.K[1, 1] = cam.K[0, 0]
-    target = torch.from_numpy(cv2.resize(photo.srgb, (sw, sh), interpolation=cv2.INTER_AREA))
     m = torch.from_numpy(cv2.resize(mask.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA))[..., None]
-
     mesh, split = avatar_render_mesh(avatar)
-    # The background shows where the avatar misses a person pixel: the photo's, as in the check.
-    preset = flat_preset(photo_background(photo.srgb, mask))
-    renderer = DiffRenderer(mesh, cam, preset, DiffRenderConfig(spp=cfg.spp, mode="rgb"))
+    outline = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=cfg.spp, mode="silhouette"))
     index = torch.from_numpy(split.vertex_index)
-    T = avatar.texture.shape[0]
-    vis = cv2.resize(partial.visibility.astype(np.float32), (T, T), interpolation=cv2.INTER_LINEAR)
-    free = torch.from_numpy(np.clip(vis, 0.0, 1.0))[..., None]
-    tex0 = torch.from_numpy(srgb_to_linear(avatar.texture).astype(np.float32))
-    tex = tex0.clone().requires_grad_(True)
 
     space = PoseSpace(body)
     st = fit.state.detached()
@@ -101,45 +86,122 @@ def refine_avatar(avatar, partial, photo, mask: np.ndarray, fit, body, cfg: Refi
         p.requires_grad_(True)
     d_rot = torch.zeros(3, dtype=torch.float64, requires_grad=True)
     d_t = torch.zeros(3, dtype=torch.float64, requires_grad=True)
-    R = torch.from_numpy(cam.R)
-    t = torch.from_numpy(cam.t)
-    offsets = torch.from_numpy(avatar.offsets)[None].to(body.dtype)
+    d_thick = torch.zeros_like(st.thickness).requires_grad_(True)
+    R, t = torch.from_numpy(cam.R), torch.from_numpy(cam.t)
+    offsets0 = torch.from_numpy(avatar.offsets)[None].to(body.dtype)
     shape = torch.from_numpy(avatar.shape)[None].to(body.dtype)
-    opt = torch.optim.Adam([{"params": [tex], "lr": cfg.lr_texture}, {"params": [d_rot, d_t], "lr": cfg.lr_camera},
-                            {"params": st.groups()["pose"], "lr": cfg.lr_pose}])
-    curve = []
+    opt = torch.optim.Adam([{"params": [d_rot, d_t], "lr": cfg.lr_camera}, {"params": st.groups()["pose"], "lr": cfg.lr_pose},
+                            {"params": [d_thick], "lr": cfg.lr_thickness}])
+    area = m.sum().clamp(min=1.0)
+    std = cfg.correction_std
+
+    def offsets():
+        return offsets0 + (d_thick[space.part_labels][:, None] * space.rest_normals)[None]
+
+    losses, ious = [], []
+    best = (float("inf"), None)
     for i in range(cfg.iters):
         opt.zero_grad()
-        v = body(pose=space.pose(st), shape=shape, offsets=offsets).vertices[0].double()
-        pc = v @ R.T + t
-        pc = pc @ roma.rotvec_to_rotmat(d_rot).T + d_t
-        world = (pc - t) @ R  # the renderer's camera is `cam`: R^T (p - t)
-        img = renderer(world[index].float(), tex.clamp(0.0, 1.0), seed=i)
-        photo_loss = (m * (_srgb(img) - target).pow(2)).sum() / m.sum().clamp(min=1.0)
-        anchor = cfg.anchor * ((1.0 - free) * (tex - tex0).pow(2)).mean()
-        prior = sum(((p - p0) / cfg.correction_std).pow(2).sum() for p, p0 in zip(st.groups()["pose"], pose0)) * 1e-4
-        prior = prior + ((d_rot / cfg.correction_std).pow(2).sum() + (d_t / cfg.correction_std).pow(2).sum()) * 1e-4
-        loss = photo_loss + anchor + prior
-        loss.backward()
+        v = body(pose=space.pose(st), shape=shape, offsets=offsets()).vertices[0].double()
+        pc = (v @ R.T + t) @ roma.rotvec_to_rotmat(d_rot).T + d_t
+        sil = outline(((pc - t) @ R)[index].float(), seed=i)  # the renderer's camera is `cam`: R^T (p - t)
+        sil_loss = (sil - m).pow(2).sum() / area
+        prior = sum(((p - p0) / std).pow(2).sum() for p, p0 in zip(st.groups()["pose"], pose0))
+        prior = (prior + (d_rot / std).pow(2).sum() + (d_t / std).pow(2).sum() + (d_thick / std).pow(2).sum()) * 1e-4
+        (sil_loss + prior).backward()
+        value = float(sil_loss.detach())
+        if value < best[0]:  # the state this render saw; the last step need not be the best
+            best = (value, (d_rot.detach().clone(), d_t.detach().clone(), d_thick.detach().clone(), st.detached()))
         opt.step()
-        curve.append(float(photo_loss.detach()))
-
+        losses.append(value)
+        a, b = sil.detach() > 0.5, m > 0.5
+        ious.append(float((a & b).sum() / (a | b).sum().clamp(min=1)))
+    if best[1] is not None:
+        d_rot.data, d_t.data, d_thick.data, st = best[1][0], best[1][1], best[1][2], best[1][3]
     with torch.no_grad():
         Rd = roma.rotvec_to_rotmat(d_rot).numpy()
-        new_R = Rd @ fit.camera.R
-        new_t = Rd @ fit.camera.t + d_t.numpy()
-        new_cam = Camera(fit.camera.K, new_R, new_t, fit.camera.width, fit.camera.height, fit.camera.name)
+        new_cam = Camera(fit.camera.K, Rd @ fit.camera.R, Rd @ fit.camera.t + d_t.detach().numpy(), fit.camera.width, fit.camera.height, fit.camera.name)
+        off = offsets()
+        out = body(pose=space.pose(st), shape=shape, offsets=off)
         pose = space.pose(st)[0].float().numpy()
-        out = body(pose=space.pose(st), shape=shape, offsets=offsets)
-        bare = body(pose=space.pose(st), shape=shape)
-        texture = np.clip(linear_to_srgb(tex.clamp(0.0, 1.0).numpy()), 0.0, 1.0).astype(np.float32)
-    new_avatar = replace(avatar, vertices=out.vertices[0].cpu().numpy().astype(np.float32), pose=pose, texture=texture)
-    new_fit = replace(fit, pose=pose, camera=new_cam, vertices=bare.vertices[0].float().numpy(), joints=bare.joints[0].float().numpy(),
-                      state=st.detached())
-    seconds = round(time.perf_counter() - t0, 3)
-    new_mesh, _ = avatar_render_mesh(new_avatar)
-    check = rerender_flat(new_mesh, new_cam, photo.srgb, mask, check_spp)
-    info = {"iters": cfg.iters, "photo_loss_first": curve[0] if curve else None, "photo_loss_last": curve[-1] if curve else None,
-            "camera_rotation_deg": float(np.degrees(np.linalg.norm(d_rot.detach().numpy()))),
-            "camera_translation_m": float(np.linalg.norm(d_t.detach().numpy())), "seconds": seconds}
-    return Refined(new_avatar, new_fit, check, info)
+    info = {"silhouette_loss_first": losses[0] if losses else None, "silhouette_loss_best": best[0] if losses else None,
+            "silhouette_iou_first": ious[0] if ious else None, "silhouette_iou_last": ious[-1] if ious else None,
+            "camera_rotation_deg": float(np.degrees(np.linalg.norm(d_rot.detach().numpy()))), "camera_translation_m": float(np.linalg.norm(d_t.detach().numpy())),
+            "thickness_change_mm": float(d_thick.detach().abs().max()) * 1000.0}
+    return (out.vertices[0].cpu().numpy().astype(np.float32), off[0].cpu().numpy().astype(np.float32),
+            out.rest_vertices[0].cpu().numpy().astype(np.float32), pose, new_cam, st, info)
+
+
+def refine_texture(avatar, photo_srgb: np.ndarray, mask: np.ndarray, camera, visible: np.ndarray, cfg: RefineConfig) -> tuple[np.ndarray, dict]:
+    """Phase 2 (see the module docstring): the (T, T, 3) sRGB texture, and what the solve did."""
+    import cv2
+
+    from diffav.avatar.assemble import avatar_render_mesh
+    from diffav.io.images import linear_to_srgb, srgb_to_linear
+    from diffav.photo.flat import FlatView
+
+    mesh, _ = avatar_render_mesh(avatar)
+    white = replace(mesh, texture=np.ones((4, 4, 3), np.float32))
+    view = FlatView([white], camera, (0.0, 0.0, 0.0), cfg.shading_spp)
+    shade_srgb, surf = view.render(camera, seed=0, surface=True)
+    shading = srgb_to_linear(shade_srgb)  # (H, W, 3) linear: what a white avatar receives
+    kernel = np.ones((3, 3), np.uint8)
+    use = cv2.erode((surf.mask & mask).astype(np.uint8), kernel) > 0
+    use &= shading.mean(-1) > 0.05
+    T = avatar.texture.shape[0]
+    uv = torch.from_numpy(surf.uv[use]).float()
+    grid = torch.stack([uv[:, 0] * 2 - 1, (1 - uv[:, 1]) * 2 - 1], -1)[None, None]  # row 0 is v = 1
+    target = torch.from_numpy(srgb_to_linear(np.asarray(photo_srgb, np.float32))[use]).float()
+    S = torch.from_numpy(shading[use]).float()
+    tex0 = torch.from_numpy(srgb_to_linear(avatar.texture).astype(np.float32)).permute(2, 0, 1)[None]
+    free = torch.from_numpy(cv2.resize(visible.astype(np.float32), (T, T), interpolation=cv2.INTER_LINEAR).clip(0, 1))[None, None]
+    tex = tex0.clone().requires_grad_(True)
+    opt = torch.optim.Adam([tex], lr=0.05)
+    first = last = float("nan")
+    for i in range(cfg.texture_iters):
+        opt.zero_grad()
+        col = torch.nn.functional.grid_sample(tex, grid, mode="bilinear", align_corners=False)[0, :, 0].T  # (N, 3)
+        fit_loss = (S * col - target).pow(2).mean()
+        loss = fit_loss + cfg.anchor * ((1 - free) * (tex - tex0).pow(2)).mean()
+        loss.backward()
+        opt.step()
+        with torch.no_grad():
+            tex.clamp_(0.0, 1.0)
+        last = float(fit_loss.detach())
+        first = last if i == 0 else first
+    out = np.clip(linear_to_srgb(tex.detach()[0].permute(1, 2, 0).numpy()), 0.0, 1.0).astype(np.float32)
+    return out, {"pixels": int(use.sum()), "texture_loss_first": first, "texture_loss_last": last}
+
+
+def refine_avatar(avatar, partial, photo, mask: np.ndarray, fit, body, cfg: RefineConfig | None = None, check_spp: int = 16) -> Refined:
+    """Refine camera, pose, clothing and texture against the photo (see the module docstring).
+
+    Args:
+        avatar: the assembled :class:`~diffav.avatar.assemble.Avatar`.
+        partial: the :class:`~diffav.photo.partial.PhotoPartial` (which texels the photo sees).
+        photo: the :class:`~diffav.photo.inputs.Photo`; mask: its (H, W) person mask.
+        fit: the :class:`~diffav.photo.fit.BodyFit`. check_spp: samples per pixel of the check after.
+    """
+    from diffav.avatar.assemble import avatar_render_mesh
+    from diffav.photo.flat import rerender_flat
+
+    cfg = cfg or RefineConfig()
+    t0 = time.perf_counter()
+    info: dict = {"iters": cfg.iters}
+    if cfg.iters > 0:
+        vertices, offsets, rest, pose, cam, st, ginfo = refine_geometry(avatar, mask, fit, body, cfg)
+        info.update(ginfo)
+        avatar = replace(avatar, vertices=vertices, offsets=offsets, rest_vertices=rest, pose=pose)
+        with torch.no_grad():
+            bare = body(pose=torch.from_numpy(pose)[None].to(body.dtype), shape=torch.from_numpy(avatar.shape)[None].to(body.dtype))
+        fit = replace(fit, pose=pose, camera=cam, vertices=bare.vertices[0].float().numpy(), joints=bare.joints[0].float().numpy(),
+                      state=st.detached(), clothed_vertices=vertices)
+    info["geometry_seconds"] = round(time.perf_counter() - t0, 3)
+    t1 = time.perf_counter()
+    texture, tinfo = refine_texture(avatar, photo.srgb, mask, fit.camera, partial.visibility, cfg)
+    info.update(tinfo)
+    info["texture_seconds"] = round(time.perf_counter() - t1, 3)
+    avatar = replace(avatar, texture=texture)
+    info["seconds"] = round(time.perf_counter() - t0, 3)
+    mesh, _ = avatar_render_mesh(avatar)
+    return Refined(avatar, fit, rerender_flat(mesh, fit.camera, photo.srgb, mask, check_spp), info)
