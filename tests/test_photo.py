@@ -258,7 +258,7 @@ def test_avatar_command_bad_input_exit_2(tmp_path, capsys):
     assert len(err) == 1 and "not an image" in err[0]
 
 
-def test_pose_and_reshape_options_checked_first(tmp_path):
+def test_pose_and_reshape_options_checked_first(tmp_path, body):
     from diffav.photo.animate import load_pose_frames, parse_reshape
 
     with pytest.raises(InputError, match="unknown phenotype"):
@@ -267,7 +267,21 @@ def test_pose_and_reshape_options_checked_first(tmp_path):
         parse_reshape("weight=3")
     (tmp_path / "p.json").write_text(json.dumps({"pose": [[0, 0, 0]] * 5}))
     with pytest.raises(InputError, match="104"):
-        load_pose_frames(tmp_path / "p.json", 104)
+        load_pose_frames(tmp_path / "p.json", body)
+    with pytest.raises(InputError, match="not found"):
+        load_pose_frames(tmp_path / "nope.json", None)
+
+
+def test_anny_shipped_t_pose_raises_the_arms(body):
+    from diffav.photo.animate import load_pose_frames, shipped_poses
+
+    assert "t-pose" in shipped_poses()
+    pose = load_pose_frames("t-pose", body)[0]
+    with torch.no_grad():
+        j = body(pose=torch.from_numpy(pose)[None]).joints[0].numpy()
+    names = body.joint_names
+    for side in ("left", "right"):  # arms horizontal: the wrist at shoulder height
+        assert abs(j[names.index(f"{side}_wrist"), 1] - j[names.index(f"{side}_shoulder"), 1]) < 0.05
 
 
 # ------------------------------------------------------------------------------ parser

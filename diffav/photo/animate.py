@@ -46,26 +46,73 @@ def parse_reshape(spec: str) -> dict[str, float]:
     return out
 
 
-def load_pose_frames(path: str | Path, num_joints: int | None) -> np.ndarray:
-    """(N, J, 3) poses from a JSON with ``pose`` (one pose, e.g. a ``fit.json``) or ``frames``
-    (a list of poses), Anny axis-angle per bone."""
-    path = Path(path)
+def shipped_poses() -> dict[str, Path]:
+    """Anny's shipped MPFB2 poses by name (``t-pose``, ...), from its ``default_fk`` rig."""
+    try:
+        import importlib.util
+
+        spec = importlib.util.find_spec("anny")
+    except (ImportError, ValueError):
+        return {}
+    if spec is None or not spec.origin:
+        return {}
+    folder = Path(spec.origin).parent / "data" / "mpfb2" / "poses" / "default_fk"
+    return {p.stem: p for p in sorted(folder.glob("*.json"))}
+
+
+def mpfb_pose(body, bone_rotations: dict, shape=None) -> np.ndarray:
+    """(J, 3) Anny pose from an MPFB2 pose's ``bone_rotations`` (Euler XYZ in each bone's own
+    rest frame, radians): each becomes B R B^T in Anny's world-aligned "local-ref" axes, B the
+    bone's rest orientation for ``shape``."""
+    import roma
+
+    m = body._anny
+    phen = torch.as_tensor(shape if shape is not None else body.default_shape(1)[0], dtype=body.dtype).reshape(1, -1)
+    with torch.no_grad():
+        coeffs = m._get_phenotype_blendshape_coefficients(
+            phen, torch.zeros(1, len(m.local_change_labels), dtype=body.dtype), torch.zeros(1, len(m.facial_action_labels), dtype=body.dtype))
+        bones = m.get_rest_model(coeffs)["rest_bone_poses"][0, :, :3, :3].double()
+    index = {n: i for i, n in enumerate(body.bone_names)}
+    pose = np.zeros((body.num_joints, 3), np.float32)
+    for name, euler in bone_rotations.items():
+        if name not in index:
+            continue
+        B = bones[index[name]]
+        R = B @ roma.euler_to_rotmat("XYZ", torch.as_tensor(np.asarray(euler, np.float64))) @ B.T
+        pose[index[name]] = roma.rotmat_to_rotvec(R).float().numpy()
+    return pose
+
+
+def load_pose_frames(path: str | Path, body, shape=None) -> np.ndarray:
+    """(N, J, 3) poses from a JSON with ``pose`` (one pose, e.g. a ``fit.json``), ``frames`` (a
+    list of them), both Anny axis-angle per bone, or an MPFB2 pose (``bone_rotations``); or the
+    name of one of Anny's shipped poses (:func:`shipped_poses`). ``body`` None only checks the file."""
+    poses = shipped_poses()
+    path = poses.get(str(path), Path(path))
     try:
         d = json.loads(path.read_text())
     except FileNotFoundError:
-        raise InputError(f"{path}: pose file not found") from None
+        raise InputError(f"{path}: pose file not found (or give a shipped pose: {', '.join(poses) or 'none found'}, or 'walk')") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise InputError(f"{path}: not a readable pose JSON ({exc})") from None
+    if isinstance(d, dict) and isinstance(d.get("bone_rotations"), dict):
+        if body is None:
+            return np.zeros((1, 0, 3), np.float32)
+        try:
+            return mpfb_pose(body, d["bone_rotations"], shape)[None]
+        except (TypeError, ValueError, RuntimeError) as exc:
+            raise InputError(f"{path}: bad MPFB2 bone rotations ({exc})") from None
     frames = d.get("frames") if isinstance(d, dict) else None
     if frames is None and isinstance(d, dict) and "pose" in d:
         frames = [d["pose"]]
     if frames is None:
-        raise InputError(f"{path}: a pose JSON needs 'pose' (J x 3 axis-angle, as in fit.json) or 'frames' (a list of them)")
+        raise InputError(f"{path}: a pose JSON needs 'pose' (J x 3 axis-angle, as in fit.json), 'frames' (a list of them) or "
+                         "'bone_rotations' (MPFB2)")
     try:
         a = np.asarray(frames, np.float32)
     except (TypeError, ValueError):
         raise InputError(f"{path}: poses must be lists of (x, y, z) axis-angle rows") from None
-    j = num_joints or (a.shape[1] if a.ndim == 3 else 0)
+    j = body.num_joints if body is not None else (a.shape[1] if a.ndim == 3 else 0)
     if a.ndim != 3 or a.shape[1:] != (j, 3) or not len(a) or not np.isfinite(a).all():
         raise InputError(f"{path}: poses must be (N, {j or 'J'}, 3) finite axis-angle values, got shape {a.shape}")
     return a
@@ -182,8 +229,13 @@ def animations(out: Path, body, avatar, cfg) -> dict[str, Path]:
         if cfg.repose == "walk":
             poses = walk_cycle(body, avatar.pose)
         else:
-            target = load_pose_frames(cfg.repose, body.num_joints)
-            poses = _blend(avatar.pose, target[0], REPOSE_FRAMES) if len(target) == 1 else target
+            target = load_pose_frames(cfg.repose, body, avatar.shape)
+            if len(target) == 1:
+                target = target.copy()
+                target[0, 0] = avatar.pose[0]  # a pose file's global orientation would turn the avatar away
+                poses = _blend(avatar.pose, target[0], REPOSE_FRAMES)
+            else:
+                poses = target
         verts = posed_vertices(body, avatar, poses)
         paths["repose"] = write_animation(out / f"repose{ext}", film_frames(avatar, verts, cfg.turntable_res, cfg.spp), fps=8)
     if cfg.reshape:

@@ -58,8 +58,9 @@ class PhotoAvatarConfig:
         views: turntable frames (0: none).
         turntable_res: size of the turntable frames and the report's novel views, pixels.
         spp: path-tracing samples per pixel of the re-render and the animations.
-        repose: animate the avatar into a pose file (fit.json, or JSON with 'pose' or 'frames'),
-            or 'walk' (a procedural walk cycle); None: no reposing animation.
+        repose: animate the avatar into a pose: a pose file (a fit.json, JSON with 'pose' or
+            'frames', or an MPFB2 pose), one of Anny's shipped poses by name ('t-pose'), or 'walk'
+            (a procedural walk cycle); None: no reposing animation.
         reshape: phenotype changes to animate, e.g. 'weight=0.9,height=0.3'; None: none.
         animation: animation format: gif or mp4 (mp4 needs diffav[video]).
         progress: show a progress bar.
