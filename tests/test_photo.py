@@ -144,7 +144,7 @@ def test_bad_inputs_one_line(tmp_path, case):
 
 
 def test_missing_mediapipe_names_the_extra(tmp_path, monkeypatch):
-    import diffav.photo.detect as detect
+    from diffav.photo import detect
     from diffav.photo.inputs import load_photo
     from diffav.photo.pipeline import PhotoAvatarConfig, gather_evidence
 
@@ -167,6 +167,24 @@ def test_cut_off_person_warns_and_goes_on(synth, tmp_path):
     (tmp_path / "k.json").write_text(json.dumps({"keypoints": kp}))
     ev = gather_evidence(load_photo(path), PhotoAvatarConfig(photo=str(path), mask=str(mask), keypoints=str(tmp_path / "k.json")))
     assert ev.cut_off == ["bottom"] and any("cut off by the frame" in w for w in ev.warnings)
+
+
+def test_exif_focal_and_large_photos(tmp_path):
+    """A JPEG's EXIF 35 mm-equivalent focal length sets the intrinsics; a large photo is worked
+    on scaled down, and fit.json's camera is in the original's pixels."""
+    from PIL import Image
+
+    from diffav.photo.inputs import load_photo
+    from diffav.photo.pipeline import PhotoAvatarConfig, intrinsics_for
+
+    ex = Image.Exif()
+    ex.get_ifd(0x8769)[0xA405] = 28
+    Image.fromarray(np.full((1500, 2000, 3), 90, np.uint8)).save(tmp_path / "f.jpg", exif=ex)
+    p = load_photo(tmp_path / "f.jpg", max_side=1000)
+    assert p.focal_35mm == 28 and (p.width, p.height) == (1000, 750) and p.scale == 0.5
+    K, focal = intrinsics_for(p, PhotoAvatarConfig(photo="f.jpg"))
+    assert "EXIF" in focal["source"] and math.isclose(focal["focal_px"], 28 * 2500 / math.hypot(36, 24), rel_tol=1e-6)
+    assert math.isclose(K[0, 0], focal["focal_px"] / 2)
 
 
 def test_rgba_cut_out_serves_as_mask(tmp_path):

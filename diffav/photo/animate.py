@@ -154,7 +154,7 @@ class AvatarFilm:
 
         self.mesh, self.split = avatar_render_mesh(avatar)
         lo, hi = avatar.vertices.min(0), avatar.vertices.max(0)
-        self.rig = replace(framing(lo - 0.15, hi + 0.15, fov=40.0), elevation=0.1)
+        self.rig = replace(framing(lo - 0.03, hi + 0.03, fov=40.0), elevation=0.1)
         self.view = FlatView([self.mesh], orbit_camera(0.0, res, res, self.rig, "front"), (0.6, 0.6, 0.6), spp)
 
     def set_vertices(self, vertices: np.ndarray) -> None:

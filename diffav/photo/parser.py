@@ -10,6 +10,7 @@ runs on load) in ``diffav/assets/models/parser.safetensors``.
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -196,5 +197,5 @@ def miou(pred: np.ndarray, truth: np.ndarray, classes: int, ignore_background: b
         a, b = pred == c, truth == c
         union = (a | b).sum()
         ious.append(float((a & b).sum()) / float(union) if union else float("nan"))
-    vals = [v for v in ious if v == v]
+    vals = [v for v in ious if not math.isnan(v)]
     return (float(np.mean(vals)) if vals else float("nan")), ious

@@ -140,7 +140,14 @@ def gather_evidence(photo, cfg: PhotoAvatarConfig):
     """Mask, keypoints and labels: the user's files first, the photo's alpha next, MediaPipe
     for whatever is still missing."""
     from diffav.photo.detect import detect_person, mediapipe_available
-    from diffav.photo.inputs import PersonEvidence, check_person, largest_person, load_keypoints, load_labels, load_mask
+    from diffav.photo.inputs import (
+        PersonEvidence,
+        check_person,
+        largest_person,
+        load_keypoints,
+        load_labels,
+        load_mask,
+    )
 
     warnings: list[str] = []
     sources: dict[str, str] = {}
