@@ -21,9 +21,10 @@ from diffav.photo.prior import FitState, PoseSpace
 
 log = logging.getLogger(__name__)
 
-# Height of Anny's average body (metres) and its shoulder-to-hip distance, for the depth guess.
-BODY_HEIGHT = 1.62
-TORSO_LENGTH = 0.48
+# Height (metres) and shoulder-to-hip distance of the prior's mean body (an average adult in
+# Anny: 1.70 m), for the depth guess.
+BODY_HEIGHT = 1.70
+TORSO_LENGTH = 0.50
 
 
 @dataclass

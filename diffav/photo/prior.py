@@ -21,7 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from diffav.body.anny_body import PHENOTYPES
 from diffav.body.base import PART_NAMES
+from diffav.data.synth.config import SynthConfig
+from diffav.registration.prior import SHAPE_MEAN as _REGISTRATION_SHAPE_MEAN
 
 # (name, bones it drives, split across them, prior std in radians)
 BALL = (
@@ -44,6 +47,11 @@ HINGE = (
     ("knee.L", "lowerleg01.L", (0.0, 2.4), 0.6, 0.08),
     ("knee.R", "lowerleg01.R", (0.0, 2.4), 0.6, 0.08),
 )
+# The phenotype prior: the registration's average adult (Anny's age 0.5 is a teenager), with the
+# height phenotype at the middle of the realistic adult range the synthetic subjects are drawn
+# from (0.5 would make that adult 1.83 m tall); narrower than the registration's, since one
+# photo says less about the body than a scan (its height trades off against its distance).
+SHAPE_MEAN = tuple(float(np.mean(SynthConfig.height)) if n == "height" else m for n, m in zip(PHENOTYPES, _REGISTRATION_SHAPE_MEAN))
 SHAPE_STD = 0.2
 # Clothing thickness per body part (metres along the rest normals), fitted to the silhouette only.
 THICKNESS_MEAN = 0.01
@@ -79,7 +87,7 @@ class FitState:
         ball: (NB, 3) world-axis rotation vectors of :data:`BALL`.
         hinge: (NH,) hinge angles of :data:`HINGE`, radians; hinge_residual: (NH, 3).
         yaw: (1,) body rotation about the vertical; lean: (2,) about X and Z, radians.
-        shape_delta: (S,) phenotypes minus 0.5.
+        shape_delta: (S,) phenotypes minus the prior's mean (:data:`SHAPE_MEAN`).
         cam_rot: (2,) camera pitch and roll, radians. cam_ab: (2,) where the body's origin
             projects (normalised coordinates). cam_logz: (1,) log depth of the origin, metres.
         thickness: (P,) clothing thickness per body part (:data:`diffav.body.PART_NAMES`),
@@ -157,6 +165,7 @@ class PoseSpace:
             rest = body().rest_vertices[0]
         self.rest_normals = vertex_normals(rest, body.faces).to(self.dtype)
         self.part_labels = body.part_labels.long()
+        self.shape_mean = torch.tensor(SHAPE_MEAN, dtype=self.dtype)
 
     def offsets(self, st: FitState) -> torch.Tensor:
         """(1, V, 3) rest-pose offsets: each part's clothing thickness along the normals."""
@@ -181,7 +190,7 @@ class PoseSpace:
 
     def shape(self, st: FitState) -> torch.Tensor:
         """(1, S) phenotypes, clamped to [0, 1]."""
-        return (0.5 + st.shape_delta).clamp(0.0, 1.0)[None]
+        return (self.shape_mean + st.shape_delta).clamp(0.0, 1.0)[None]
 
     def camera_rt(self, st: FitState) -> tuple[torch.Tensor, torch.Tensor]:
         """World-to-camera (R (3, 3), t (3,)) in OpenCV axes: facing the body's front (-Z),
@@ -198,7 +207,7 @@ class PoseSpace:
     def prior(self, st: FitState) -> dict[str, torch.Tensor]:
         """Negative log prior terms (each a sum of squared standardised values)."""
         over = torch.relu(self.hinge_lo - st.hinge) + torch.relu(st.hinge - self.hinge_hi)
-        shape = 0.5 + st.shape_delta
+        shape = self.shape_mean + st.shape_delta
         return {
             "pose": ((st.ball / self.ball_std[:, None]) ** 2).sum()
             + ((st.hinge / self.hinge_std) ** 2).sum()
