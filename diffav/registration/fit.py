@@ -68,7 +68,7 @@ class FitConfig:
     laplacian_sigma: float = 0.002
     samples: int = 8000
     inside_weight: float = 0.1
-    prior_weight: float = 1e-4
+    prior_weight: float = 4e-3
     seed: int = 0
 
 

@@ -103,7 +103,7 @@ class RegistrationResult:
             "labels": self.segmentation.label_names if self.segmentation is not None else None,
             "scan": {"vertices": len(self.scan.vertices), "faces": len(self.scan.faces), "texcoords": len(self.scan_uv)},
             "files": files,
-            "registration": {k: r[k] for k in ("input", "metrics", "skipped", "seconds", "seconds_total")},
+            "registration": {k: r[k] for k in ("input", "metrics", "skipped", "seconds", "seconds_total", "cpu_seconds_total")},
         }
 
 
@@ -114,16 +114,20 @@ class _Stages:
         from tqdm import tqdm
 
         self.seconds: dict[str, float] = {}
+        self.cpu_seconds: dict[str, float] = {}
         self.weights = weights
         self.bar = tqdm(total=sum(weights.values()), desc="register", unit="step", disable=not progress, leave=False)
 
     @contextmanager
     def __call__(self, name: str):
         self.bar.set_postfix_str(name)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         done = self.bar.n
         yield
         self.seconds[name] = round(self.seconds.get(name, 0.0) + time.perf_counter() - t0, 3)
+        # CPU time of this process (all its threads): on a shared machine, wall time also
+        # counts waiting for the CPU.
+        self.cpu_seconds[name] = round(self.cpu_seconds.get(name, 0.0) + time.process_time() - c0, 3)
         self.bar.update(max(0, done + self.weights.get(name, 0) - self.bar.n))
 
     def tick(self) -> None:
@@ -295,7 +299,8 @@ def register_scan(cfg: RegisterConfig) -> RegistrationResult:
 
         seg = None
         with st("segment"):
-            seg_views = render_views(scan, seg_cameras(scan.vertices, cfg.seg_views, cfg.seg_res), spp=16, rgb=scan.has_color)
+            # Colour only for people who label the views and for the colour clusters.
+            seg_views = render_views(scan, seg_cameras(scan.vertices, cfg.seg_views, cfg.seg_res), spp=4, rgb=scan.has_color)
             write_views(out / "views" / "seg", seg_views)
             names = list(GARMENT_LABELS)
             if cfg.views_labels:
@@ -349,13 +354,16 @@ def register_scan(cfg: RegisterConfig) -> RegistrationResult:
             "metrics": metrics_out,
             "skipped": skipped,
             "seconds": st.seconds,
+            "cpu_seconds": st.cpu_seconds,
         }
         result = RegistrationResult(scan, pose, fit.shape.numpy(), offsets, A, displacement, scan_uv, scan_uv_faces,
                                     texture, gt_texture, seg, face_labels, report, sheet)
         with st("write"):
             report["seconds_total"] = round(sum(st.seconds.values()), 3)
+            report["cpu_seconds_total"] = round(sum(st.cpu_seconds.values()), 3)
             write_registered_subject(out, result)
         report["seconds"] = st.seconds
+        report["cpu_seconds"] = st.cpu_seconds
         return result
     finally:
         st.close()

@@ -3,8 +3,8 @@
 
 The registration, textured with the colour baked from the scan, is rendered from orbit views
 and compared with renders of the scan itself from the same cameras: a silhouette loss (L2 on
-coverage) and a colour loss (L1), under the even white dome of the ``plain`` preset with direct
-lighting on both sides. The scan-surface energy of the non-rigid stage, a pull to where the
+coverage, ``direct_projective``) and a colour loss (L1, ``prb``), under the even white dome of
+the ``plain`` preset, paths of up to 3 vertices on both sides. The scan-surface energy of the non-rigid stage, a pull to where the
 vertices started and a Laplacian on their displacement keep the update small and smooth.
 The fit before and after is measured over all views; an update that makes the silhouettes
 worse is not kept.
@@ -59,7 +59,7 @@ def _targets(scan, cameras, spp: int = 32):
     from diffav.render.scene import RenderScene, RenderSettings, load_preset
 
     rs = RenderScene(scan.render_meshes(), cameras[0], load_preset("plain"), RenderSettings(spp=spp),
-                     {"type": "direct", "hide_emitters": True})
+                     {"type": "path", "max_depth": 3, "hide_emitters": True})  # as the bridge's prb
     out = []
     for i, cam in enumerate(cameras):
         rs.set_camera(cam)
@@ -102,7 +102,9 @@ def refine_registration(body, space, fit: BodyFit, scan, target: SurfaceTarget, 
     # keeps only the mesh's keys, so the sensor's transform is gone).
     plain = load_preset("plain")
     sils = [DiffRenderer(mesh, c, config=DiffRenderConfig(spp=cfg.spp, mode="silhouette")) for c in cams]
-    rgbs = [DiffRenderer(mesh, c, preset=plain, config=DiffRenderConfig(spp=cfg.spp, mode="rgb")) for c in cams]
+    # Colour through prb (no visibility gradients; about 2x faster): the silhouettes carry the
+    # edges, the colour the shift of texture inside them.
+    rgbs = [DiffRenderer(mesh, c, preset=plain, config=DiffRenderConfig(spp=cfg.spp, mode="rgb", integrator="prb")) for c in cams]
 
     def evaluate(A: torch.Tensor) -> dict:
         ious, l1 = [], []
