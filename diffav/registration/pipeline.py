@@ -208,6 +208,7 @@ def register_scan(cfg: RegisterConfig) -> RegistrationResult:
     from diffav.registration.keypoints import detect_keypoints, load_keypoints
     from diffav.registration.prior import PoseSpace
     from diffav.registration.scan import load_scan
+    from diffav.registration.surface import SurfaceTarget
     from diffav.registration.views import orbit_cameras, render_views, seg_cameras
     from diffav.registration.writer import write_registered_subject
 
@@ -228,7 +229,7 @@ def register_scan(cfg: RegisterConfig) -> RegistrationResult:
             faces = body.faces.cpu().numpy()
             uv = body.uv.cpu().numpy().astype(np.float64)
             uv_faces = body.uv_faces.cpu().numpy()
-            target = fitting.SurfaceTarget(scan.vertices, scan.faces, seed=f.seed)
+            target = SurfaceTarget(scan.vertices, scan.faces, seed=f.seed)
 
         with st("views"):
             cams = orbit_cameras(scan.vertices, cfg.views, cfg.view_res)
@@ -268,7 +269,7 @@ def register_scan(cfg: RegisterConfig) -> RegistrationResult:
         shift = fit.transl.double().numpy()
         scan = scan.transformed(np.eye(3), -shift)
         fit = fit.moved(-fit.transl)
-        target = fitting.SurfaceTarget(scan.vertices, scan.faces, seed=f.seed)
+        target = SurfaceTarget(scan.vertices, scan.faces, seed=f.seed)
         scan_query = MeshQuery(scan.vertices, scan.faces, k=6)
         before = metrics.scan_to_registration(scan.vertices, scan.faces, fit.free_vertices.numpy(), faces, n=20000)
 
