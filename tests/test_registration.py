@@ -84,7 +84,7 @@ def small_config(scan, out, **kw):
 
     cfg = RegisterConfig(
         scan=str(scan), out=str(out), uv_res=UV, texture_res=TEX, views=4, view_res=160, seg_views=8, seg_res=128,
-        fit=FitConfig(yaw_starts=2, yaw_iters=15, init_iters=60, body_iters=60, free_iters=50, samples=4000),
+        fit=FitConfig(yaw_starts=2, yaw_iters=15, init_iters=60, body_iters=50, free_iters=40, samples=4000),
         refinement=RefineConfig(iters=2, views=2, views_per_step=1, res=64, texture_res=64), progress=False,
     )
     for k, v in kw.items():
@@ -304,7 +304,8 @@ def test_scan_without_colour_registers_and_says_why_baking_was_skipped(subject, 
     (tmp_path / "kp.json").write_text(json.dumps(true_keypoints(subject, body, cams, scan.to_world)))
     out = tmp_path / "out"
     cfg = small_config(tmp_path / "plain.ply", out, keypoints=str(tmp_path / "kp.json"), refine=False, contact_sheet=False,
-                       seg_views=2, fit=FitConfig(yaw_starts=1, yaw_iters=5, init_iters=20, body_iters=10, free_iters=10, samples=2000))
+                       views=2, view_res=96, seg_views=1, seg_res=64,
+                       fit=FitConfig(yaw_starts=1, yaw_iters=3, init_iters=10, body_iters=5, free_iters=5, samples=2000))
     result = register_scan(cfg)
     assert "no colour" in result.report["skipped"]["texture"]
     assert "no labels" in result.report["skipped"]["segmentation"]

@@ -228,7 +228,7 @@ def fit_keypoints(body, space: PoseSpace, term: KeypointTerm, scan_centre: np.nd
         opt.step()
         with torch.no_grad():
             shape.clamp_(0.0, 1.0)
-        energies.append(float(e_kp))
+        energies.append(float(e_kp.detach()))
     fit = BodyFit(free.detach(), orient.detach(), transl.detach(), shape.detach())
     fit.history["keypoints"] = {"start": energies[0], "end": energies[-1], "yaw_start_energy": best[0]}
     return fit

@@ -142,7 +142,7 @@ def refine_registration(body, space, fit: BodyFit, scan, target: SurfaceTarget, 
         loss = loss_img + cfg.surface_weight * e_surf + reg
         loss.backward()
         opt.step()
-        step_losses.append(round(float(loss_img), 6))
+        step_losses.append(round(float(loss_img.detach()), 6))
         if progress:
             progress()
     seconds = time.perf_counter() - t0

@@ -134,6 +134,6 @@ def uniform_laplacian(faces: np.ndarray, num_vertices: int) -> torch.Tensor:
     rows = np.concatenate([pairs[:, 0], np.arange(num_vertices)])
     cols = np.concatenate([pairs[:, 1], np.arange(num_vertices)])
     data = np.concatenate([vals, np.ones(num_vertices)])
-    return torch.sparse_coo_tensor(np.stack([rows, cols]), torch.tensor(data, dtype=torch.float32), (num_vertices, num_vertices)).coalesce()
+    return torch.sparse_coo_tensor(np.stack([rows, cols]), torch.tensor(data, dtype=torch.float32), (num_vertices, num_vertices), check_invariants=False).coalesce()
 
 
