@@ -24,10 +24,10 @@ def _fmt(x, nd=3):
 
 def card(run: Path, summaries: dict, eval_json: dict | None) -> str:
     lines = ["# diffav completion models (shipped)", "",
-             "Three generators (texture, segmentation, displacement) in the UV space of the default body (Anny), "
+             ("Three generators (texture, segmentation, displacement) in the UV space of the default body (Anny), "
              "trained separately as in Lazova et al. (3DV 2019): residual-block encoder-decoder generators with a "
              "conditional patch critic, WGAN-GP plus the stage's reconstruction terms. Inputs carry DensePose-like "
-             "misalignment (the dataset's --corrupt). Weights are stored in half precision (safetensors).", ""]
+             "misalignment (the dataset's --corrupt). Weights are stored in half precision (safetensors)."), ""]
     data = {s["config"]["stage"]: s for s in summaries.values()}
     any_s = next(iter(data.values()))
     build = None
@@ -54,8 +54,25 @@ def card(run: Path, summaries: dict, eval_json: dict | None) -> str:
         lines.append(f"| {st} | {s['steps']}{stop} | {s['wall_time_s'] / 60:.1f} min | {c['batch_size']} | {gen} | {losses} | {s.get('perceptual')} |")
     lines += ["", "Loss weights (lambda): " + "; ".join(f"{st}: {json.dumps(data[st]['config']['weights'])}" for st in STAGES if st in data), ""]
     if eval_json:
-        lines += ["## Held-out evaluation", "", f"Data: `{eval_json.get('data')}`, {eval_json.get('samples')} samples.", ""]
-        lines += eval_json.get("markdown", "").splitlines() or ["(see eval_completion.json)"]
+        lines += ["## Held-out evaluation (`diffav eval completion`)", "",
+                  (f"{eval_json['samples']} samples of {eval_json['subjects']} held-out subjects (`{eval_json['dataset']}`), "
+                  f"{eval_json['uv_res']}² UV. Visible / invisible: texels of the layout the input view did / did not see."), "",
+                  "| map | method | visible | invisible | all |", "|---|---|---|---|---|"]
+        for m, r in eval_json["texture"].items():
+            cell = [f"L1 {r[g]['l1']:.4f}, PSNR {r[g]['psnr']:.2f} dB, SSIM {r[g]['ssim']:.3f}" for g in ("visible", "invisible", "all")]
+            lines.append(f"| texture | {m} | {' | '.join(cell)} |")
+        for m, r in eval_json["segmentation"].items():
+            cell = [f"mIoU {r[g]['miou']:.3f}" for g in ("visible", "invisible", "all")]
+            lines.append(f"| segmentation | {m} | {' | '.join(cell)} |")
+        for fed, rows in eval_json["displacement"].items():
+            for m, r in rows.items():
+                cell = [f"RMSE {r[g]['rmse_mm']:.2f} mm" for g in ("visible", "invisible", "all")]
+                lines.append(f"| displacement ({fed.replace('_', ' ')}) | {m} | {' | '.join(cell)} |")
+        t = eval_json["timing"]
+        lines += ["", (f"Inference, all three stages: {t['model_seconds_per_subject']:.3f} s per subject (median, "
+                  f"{t['torch_threads']} torch thread, {t['device']})."),
+                  ("Baselines copy the lit input texels; the ground truth is albedo, so the networks also learn to remove "
+                  "the studio lighting, which the baselines cannot."), ""]
     lines += ["", "## Limits", "",
               "- Trained on generated people only (procedural garments on Anny); real photos are out of distribution.",
               "- Small networks and a CPU budget: textures are smooth; fine prints are not hallucinated.", ""]
@@ -67,6 +84,7 @@ def main(argv=None) -> int:
     p.add_argument("--run", required=True)
     p.add_argument("--eval", default=None)
     p.add_argument("--dest", default=str(REPO / "diffav" / "assets" / "models"))
+    p.add_argument("--note", action="append", default=[], help="a line for the card's Limits (what the numbers do not show)")
     a = p.parse_args(argv)
     run, dest = Path(a.run), Path(a.dest)
     summaries = {}
@@ -81,7 +99,8 @@ def main(argv=None) -> int:
         shutil.copy2(run / f"{st}.safetensors", dest / f".{st}.tmp")
         (dest / f".{st}.tmp").replace(dest / f"{st}.safetensors")
     ev = json.loads(Path(a.eval).read_text()) if a.eval else None
-    (dest / "MODEL_CARD.md").write_text(card(run, summaries, ev))
+    text = card(run, summaries, ev) + "".join(f"- {n}\n" for n in a.note)
+    (dest / "MODEL_CARD.md").write_text(text)
     print(f"exported {', '.join(STAGES)} to {dest}")
     return 0
 
