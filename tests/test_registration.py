@@ -202,6 +202,33 @@ def test_graph_cut_cleans_noisy_votes():
     assert mean_iou(labels, truth) > 0.95
 
 
+def test_user_label_images_are_stitched_in_uv(subject, body, tmp_path):
+    """--views-labels: per-view label PNGs (here drawn from the true face labels) go into UV."""
+    from diffav.io.images import read_label_map, write_png
+    from diffav.registration.bake import texel_surface
+    from diffav.registration.scan import load_scan
+    from diffav.registration.segment import face_label_images, mean_iou, read_label_images, segment_uv
+    from diffav.registration.views import render_views, seg_cameras
+
+    scan = load_scan(subject / "scan.obj")
+    views = render_views(scan, seg_cameras(scan.vertices, 6, 128), rgb=False)
+    for i, im in enumerate(face_label_images(views, np.load(subject / "scan_face_labels.npy"))):
+        write_png(tmp_path / f"seg_{i:03d}.png", im.astype(np.uint8))
+    images = read_label_images(tmp_path, views)
+    M = scan.to_world
+    verts = np.load(subject / "registration.npz")["vertices"].astype(np.float64) @ M[:3, :3].T + M[:3, 3]
+    raster, pts, nrm = texel_surface(verts, body.faces.numpy(), body.uv.numpy().astype(np.float64), body.uv_faces.numpy(), UV)
+    seg = segment_uv(views, images, raster, pts, nrm, 7, "user", [str(i) for i in range(7)])
+    assert seg.source == "user" and seg.seen[raster.mask].mean() > 0.8
+    assert mean_iou(seg.labels.astype(np.int64), read_label_map(subject / "gt_segmentation.png").astype(np.int64)) > 0.85
+    write_png(tmp_path / "seg_002.png", np.zeros((64, 64), np.uint8))
+    with pytest.raises(InputError, match="label image is 64x64"):
+        read_label_images(tmp_path, views)
+    (tmp_path / "seg_002.png").unlink()
+    with pytest.raises(InputError, match="label image missing"):
+        read_label_images(tmp_path, views)
+
+
 def test_pose_prior_holds_generated_poses_and_rejects_broken_knees(subject, body):
     from diffav.registration.fit import rest_keypoints
     from diffav.registration.prior import PoseSpace
@@ -279,6 +306,17 @@ def test_registered_folder_is_a_subject_dataset_build_reads(registered, body):
     d = MeshQuery(reg["vertices"], body.faces.numpy()).query(v[::10]).distance
     assert np.median(d) < 0.003
     assert (scan.meshes[0].uv >= 0).all() and (scan.meshes[0].uv <= 1).all()
+
+
+def test_dataset_build_takes_the_registered_folder(registered, tmp_path):
+    from diffav.cli.dataset_cmd import main as dataset_main
+
+    out, _ = registered
+    args = ["--scans", str(out.parent), "--out", str(tmp_path / "ds"), "--res", "48", "--uv-res", str(UV), "--spp", "1",
+            "--frontal", "1", "--orbit", "1", "--seg-views", "1", "--no-progress", "--no-contact-sheets"]
+    assert dataset_main(args) == 0
+    lines = (tmp_path / "ds" / "manifest.jsonl").read_text().splitlines()
+    assert len(lines) == 1 and json.loads(lines[0])["subject"] == out.name
 
 
 def test_body_faces_plus_z_after_registration(registered):
