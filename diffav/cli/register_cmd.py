@@ -21,8 +21,7 @@ _SCAN_HELP = "the scan: any mesh trimesh reads (OBJ+MTL with a texture, PLY with
 class RegisterCommand(RegisterConfig):
     """Register a scan to the body model (keypoint initialisation, non-rigid fit, Mitsuba refinement), bake its texture, displacement and segmentation into UV, and write a subject folder that 'diffav dataset build' reads like a generated one."""
 
-    scan: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="SCAN", help=_SCAN_HELP)] = ""
-    out: str = "out/registered/subject_registered"
+    scan: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="SCAN", help=_SCAN_HELP)]
 
 
 def format_summary(result) -> str:

@@ -165,6 +165,8 @@ def _ground_truth(cfg: RegisterConfig) -> Path | None:
 def _validate(cfg: RegisterConfig) -> None:
     from diffav.io.atomic import check_writable_dir
 
+    if not Path(cfg.scan).exists():
+        raise InputError(f"{cfg.scan}: mesh file not found")
     for name, lo, hi in (("uv_res", 16, 8192), ("texture_res", 16, 8192), ("view_res", 64, 2048), ("seg_res", 32, 2048)):
         v = getattr(cfg, name)
         if not lo <= v <= hi:
