@@ -14,11 +14,13 @@ from __future__ import annotations
 import argparse
 import datetime
 import os
-import platform
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "eval"))
+from bench_render import machine  # eval/ scripts share it
+
 # Where this project's machines keep the held-out and training sets and the CPU training run;
 # the environment variables (or the options) point elsewhere.
 DATA = os.environ.get("DIFFAV_EVAL_DATA", "/work/data/ds_test")
@@ -28,18 +30,6 @@ MODEL = os.environ.get("DIFFAV_EVAL_MODEL", "/work/data/run_cpu")
 HEAD = "# diffav benchmarks\n\nRows are appended by the scripts in `eval/`. Each section is one run on one machine; compare numbers only within a section.\n"
 MIOU_TARGET = 0.85
 SECONDS_TARGET = 0.5
-
-
-def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores, {cpu}, {platform.system()}"
 
 
 def _v(x, spec=".4f") -> str:
