@@ -133,6 +133,12 @@ def test_units_and_up_axis_are_detected_and_normalised(subject, tmp_path):
     np.testing.assert_allclose(mz.vertices, my.vertices, atol=1e-5)
     np.testing.assert_allclose([ref.vertices.min(0), ref.vertices.max(0)], [my.vertices.min(0), my.vertices.max(0)], atol=1e-6)
     assert mz.has_color and not cm.has_color
+    # A textured GLB reads as the OBJ it came from, colours included.
+    trimesh.load(subject / "scan.obj", process=False).export(tmp_path / "scan.glb")
+    glb = load_scan(tmp_path / "scan.glb")
+    np.testing.assert_allclose(glb.vertices, ref.vertices, atol=1e-6)
+    f100, third = np.arange(100), np.full((100, 3), 1 / 3)
+    np.testing.assert_allclose(glb.face_colors_at(f100, third), ref.face_colors_at(f100, third), atol=1e-4)
     # Given explicitly, the same; units that make no person fail.
     np.testing.assert_allclose(load_scan(tmp_path / "m_z.ply", units="m", up="z").vertices, my.vertices, atol=1e-5)
     with pytest.raises(InputError, match="absurd scale"):
