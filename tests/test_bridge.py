@@ -124,3 +124,27 @@ def test_bad_inputs(setup):
         rgb(torch.zeros(3, 3))
     with pytest.raises(InputError, match="texture"):
         rgb(torch.from_numpy(mesh.vertices), torch.zeros(4, 4, 3))
+
+
+def test_set_camera_moves_the_differentiable_view(backend):
+    """set_camera on a DiffRenderer renders from the new view (its scene parameters keep the
+    sensor), gradients still flow, and a new field of view (a scene rebuild) is picked up."""
+    from diffav.render.bridge import DiffRenderConfig, DiffRenderer
+
+    mesh = quad_mesh(4, size=0.5)
+    preset = ScenePreset(name="test", lights=[], ambient=0.5, background=(0.5, 0.5, 0.5))
+
+    def cam(eye, fov=40):
+        R, t = look_at(eye, [0, 0, 0])
+        return Camera(intrinsics(RES, RES, fov), R, t, RES, RES)
+
+    r = DiffRenderer(mesh, cam([0.0, 0.0, 2.0]), preset, DiffRenderConfig(spp=4, mode="silhouette"))
+    v = torch.from_numpy(np.asarray(mesh.vertices, np.float32)).requires_grad_(True)
+    front = r(v).detach()
+    r.set_camera(cam([1.6, 0.0, 1.2]))  # oblique: the quad's silhouette narrows
+    oblique = r(v)
+    oblique.sum().backward()
+    assert float(oblique.detach().mean()) < float(front.mean()) - 0.01
+    assert v.grad is not None and float(v.grad.abs().sum()) > 0
+    r.set_camera(cam([0.0, 0.0, 2.0], fov=70))  # rebuilds the scene
+    assert float(r(v.detach()).mean()) < float(front.mean()) - 0.01  # wider lens, smaller quad

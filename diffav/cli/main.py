@@ -126,13 +126,15 @@ MODULES = {
     "train": "diffav.cli.train_cmd",
     "complete": "diffav.cli.complete_cmd",
     "avatar": "diffav.cli.avatar_cmd",
+    "register": "diffav.cli.register_cmd",
 }
 DESCRIPTION = (
     "diffav: 360-degree textured avatars in a body model's UV space, rendered with Mitsuba 3. "
     "More commands: 'diffav synth scans --help' (synthetic clothed subjects with exact ground "
     "truth), 'diffav dataset build --help' (training views and partial UV maps), 'diffav train "
-    "--help' (the completion networks), 'diffav complete --help' (partial maps -> completed maps) "
-    "and 'diffav eval completion --help' (networks vs baselines on held-out subjects)."
+    "--help' (the completion networks), 'diffav complete --help' (partial maps -> completed maps), "
+    "'diffav eval completion --help' (networks vs baselines on held-out subjects), 'diffav register "
+    "--help' (a scan -> registered subject folder) and 'diffav avatar --help' (a real photo -> avatar)."
 )
 
 

@@ -90,11 +90,17 @@ class DiffRenderer:
         self._vkey = f"{mesh.name}.vertex_positions"
         self._tkey = f"{mesh.name}.bsdf.brdf_0.reflectance.data"
         self.has_texture = self._tkey in self.rs.params
-        params = self.rs.params
-        keep = [self._vkey] + ([self._tkey] if self.has_texture else [])
-        params.keep(keep)
-        self._params = params
         self._dr, self._mi = dr, mi
+        self._bind()
+
+    def _bind(self) -> None:
+        """Traverse the scene again for the optimised parameters only. A separate traversal:
+        keep() on the scene's own parameter map would drop the sensor and light transforms that
+        set_camera moves."""
+        params = self._mi.traverse(self.rs.scene)
+        params.keep([self._vkey] + ([self._tkey] if self.has_texture else []))
+        self._params = params
+        self._scene = self.rs.scene
         self._fn = self._make_fn()
 
     def _make_fn(self):
@@ -144,3 +150,5 @@ class DiffRenderer:
         """Change the view (same resolution)."""
         self.rs.set_camera(camera)
         self.camera = camera
+        if self.rs.scene is not self._scene:  # a new field of view rebuilds the scene
+            self._bind()
