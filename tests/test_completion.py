@@ -195,7 +195,8 @@ def test_loss_gradients():
     num = (gp_of(up) - gp_of(down)) / (2 * eps)
     with torch.no_grad():
         w.copy_(base)
-    assert abs(float(num) - float(g[i])) < 1e-5 * max(1.0, abs(float(num)))
+    num, gi = float(num.detach()), float(g[i])
+    assert abs(num - gi) < 1e-5 * max(1.0, abs(num))
 
 
 # ----------------------------------------------------------------------------------- training
