@@ -13,7 +13,9 @@ Two phases, each where its gradient is clean:
    texels are then solved so that S x texture reproduces the photo (least squares over the pixels
    away from the silhouette), while unseen texels are anchored to the completion. Optimising the
    texture through noisy Monte Carlo gradients instead left the noise in the texture (SSIM fell)
-   at the sample counts a CPU affords; with S fixed this is exact and takes a second.
+   at the sample counts a CPU affords; with S fixed this is exact and takes a second. Silhouette
+   pixels are part of the solve: their colour is S x texture plus the uncovered fraction of the
+   photo's backdrop (:func:`~diffav.photo.flat.background_plate`), as the check composites them.
 """
 
 from __future__ import annotations
@@ -138,21 +140,25 @@ def refine_texture(avatar, photo_srgb: np.ndarray, mask: np.ndarray, camera, vis
 
     from diffav.avatar.assemble import avatar_render_mesh
     from diffav.io.images import linear_to_srgb, srgb_to_linear
-    from diffav.photo.flat import FlatView
+    from diffav.photo.flat import FlatView, background_plate
+    from diffav.render.passes import render_rgb, render_surface
 
     mesh, _ = avatar_render_mesh(avatar)
     white = replace(mesh, texture=np.ones((4, 4, 3), np.float32))
     view = FlatView([white], camera, (0.0, 0.0, 0.0), cfg.shading_spp)
-    shade_srgb, surf = view.render(camera, seed=0, surface=True)
-    shading = srgb_to_linear(shade_srgb)  # (H, W, 3) linear: what a white avatar receives
-    kernel = np.ones((3, 3), np.uint8)
-    use = cv2.erode((surf.mask & mask).astype(np.uint8), kernel) > 0
-    use &= shading.mean(-1) > 0.05
+    view.rs.set_camera(camera)
+    lit = render_rgb(view.rs, cfg.shading_spp, 0)  # over black: what a white avatar sends, times coverage
+    surf = render_surface(view.rs)
+    # A pixel of the re-render is  white_shading x texture + (1 - coverage) x backdrop; the
+    # silhouette's pixels (most of the error) are solved too, against the photo's own backdrop.
+    plate = background_plate(photo_srgb, mask)
+    use = surf.mask & mask & (lit.rgb.mean(-1) > 0.02)
     T = avatar.texture.shape[0]
     uv = torch.from_numpy(surf.uv[use]).float()
     grid = torch.stack([uv[:, 0] * 2 - 1, (1 - uv[:, 1]) * 2 - 1], -1)[None, None]  # row 0 is v = 1
-    target = torch.from_numpy(srgb_to_linear(np.asarray(photo_srgb, np.float32))[use]).float()
-    S = torch.from_numpy(shading[use]).float()
+    photo_lin = srgb_to_linear(np.asarray(photo_srgb, np.float32))
+    target = torch.from_numpy((photo_lin - (1.0 - lit.alpha)[..., None] * plate)[use]).float()
+    S = torch.from_numpy(lit.rgb[use]).float()
     tex0 = torch.from_numpy(srgb_to_linear(avatar.texture).astype(np.float32)).permute(2, 0, 1)[None]
     free = torch.from_numpy(cv2.resize(visible.astype(np.float32), (T, T), interpolation=cv2.INTER_LINEAR).clip(0, 1))[None, None]
     tex = tex0.clone().requires_grad_(True)
