@@ -167,7 +167,7 @@ def refine_texture(avatar, photo_srgb: np.ndarray, mask: np.ndarray, camera, vis
     for i in range(cfg.texture_iters):
         opt.zero_grad()
         col = torch.nn.functional.grid_sample(tex, grid, mode="bilinear", align_corners=False)[0, :, 0].T  # (N, 3)
-        fit_loss = (S * col - target).pow(2).mean()
+        fit_loss = ((S * col - target).pow(2) + 1e-4).sqrt().mean()  # Charbonnier: where pixels disagree on a texel, most of them win
         loss = fit_loss + cfg.anchor * ((1 - free) * (tex - tex0).pow(2)).mean()
         loss.backward()
         opt.step()
