@@ -18,7 +18,6 @@ import argparse
 import datetime
 import json
 import math
-import platform
 import sys
 import tempfile
 import time
@@ -28,20 +27,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-
-
-def machine() -> str:
-    import os
-
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores, {cpu}, {platform.system()}"
+sys.path.insert(0, str(ROOT / "eval"))
+from bench_render import machine  # eval/ scripts share it
 
 
 def truth_errors(body, sp, fit_json: dict) -> dict:

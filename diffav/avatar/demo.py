@@ -339,21 +339,6 @@ def uv_metrics(completion, subj, layout: np.ndarray) -> dict:
     }
 
 
-def _json_safe(x):
-    """inf and nan (PSNR of identical images, metrics over an empty mask) become null."""
-    if isinstance(x, dict):
-        return {str(k): _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, Path):
-        return str(x)
-    return x
-
-
 def _mean(rows: list[dict], key: str) -> float:
     vals = [r[key] for r in rows if math.isfinite(r[key])]
     return float(np.mean(vals)) if vals else float("nan")
@@ -390,7 +375,9 @@ def _report(out: Path, cfg, folder: Path, completer, subj, photo, partial, compl
     report["outputs"]["report_png"] = "report.png"
     report["outputs"]["report_json"] = "report.json"
     report["timings_s"]["total"] = round(time.perf_counter() - t_start, 3)
-    report = _json_safe(report)
+    from diffav.io.atomic import json_safe
+
+    report = json_safe(report)
     write_json(out / "report.json", report)
     return report
 

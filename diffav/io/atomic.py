@@ -81,5 +81,27 @@ def write_bytes(target: str | Path, data: bytes) -> Path:
     return Path(target)
 
 
+def json_safe(x):
+    """``x`` with numpy scalars and arrays as Python numbers and lists, paths as strings, and
+    inf / nan (PSNR of identical images, metrics over an empty mask) as null."""
+    import math
+
+    import numpy as np
+
+    if isinstance(x, dict):
+        return {str(k): json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return json_safe(x.tolist())
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
 def write_json(target: str | Path, obj) -> Path:
     return write_bytes(target, (json.dumps(obj, indent=2) + "\n").encode())

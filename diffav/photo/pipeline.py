@@ -249,7 +249,7 @@ def photo_texture(avatar, photo, mask, body, fit):
 def write_outputs(out: Path, avatar, completion, partial, fit_info: dict) -> dict:
     from diffav.avatar.export import export_glb, export_obj
     from diffav.completion.model import numpy_hwc
-    from diffav.io.atomic import write_json
+    from diffav.io.atomic import json_safe, write_json
     from diffav.io.images import write_exr, write_png
 
     paths = {"glb": export_glb(avatar, out / "avatar.glb")}
@@ -289,22 +289,6 @@ def fit_record(body, photo, fit, evidence, focal: dict) -> dict:
         "sources": evidence.sources,
         "metrics": fit.metrics,
     }
-
-
-def json_safe(x):
-    if isinstance(x, dict):
-        return {str(k): json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [json_safe(v) for v in x]
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.ndarray):
-        return json_safe(x.tolist())
-    if isinstance(x, Path):
-        return str(x)
-    return x
 
 
 # ------------------------------------------------------------------------------ the job

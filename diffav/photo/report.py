@@ -90,9 +90,8 @@ def report_sheet(photo, evidence, fit, partial, completion, rerender, refined, a
 def write_report(out: Path, cfg, photo, evidence, fit, partial, label_source, completion, completer, rerender, refined, avatar,
                  outputs, timings, t_start) -> dict:
     """Write report.png and report.json; returns the report."""
-    from diffav.io.atomic import write_json
+    from diffav.io.atomic import json_safe, write_json
     from diffav.io.images import write_png
-    from diffav.photo.pipeline import json_safe
 
     report = {
         "photo": photo.path,
