@@ -148,3 +148,32 @@ def test_set_camera_moves_the_differentiable_view(backend):
     assert v.grad is not None and float(v.grad.abs().sum()) > 0
     r.set_camera(cam([0.0, 0.0, 2.0], fov=70))  # rebuilds the scene
     assert float(r(v.detach()).mean()) < float(front.mean()) - 0.01  # wider lens, smaller quad
+
+
+def test_backward_is_deterministic_and_restores_threads(backend):
+    """The same seed gives bit-identical vertex gradients with several Dr.Jit threads (the
+    backward runs on one), and the thread count is back afterwards. The image is large enough
+    (160², 16 spp) that several threads share the work."""
+    import drjit as dr
+
+    from diffav.render.bridge import DiffRenderConfig, DiffRenderer
+
+    mesh = quad_mesh(8)
+    R, t = look_at([0.1, 0.05, 2.0], [0, 0, 0])
+    cam = Camera(intrinsics(160, 160, 40), R, t, 160, 160)
+    sil = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=16, mode="silhouette"))
+    weights = torch.from_numpy(np.random.default_rng(1).uniform(0, 1, (160, 160, 1)).astype(np.float32))
+    before = dr.thread_count()
+    dr.set_thread_count(max(4, before))
+    try:
+        grads = []
+        for _ in range(4):
+            v = torch.from_numpy(mesh.vertices.copy()).requires_grad_(True)
+            (sil(v, seed=11) * weights).sum().backward()
+            grads.append(v.grad.clone())
+            assert dr.thread_count() == max(4, before)
+        assert float(grads[0].abs().max()) > 0
+        for g in grads[1:]:
+            assert torch.equal(g, grads[0])
+    finally:
+        dr.set_thread_count(before)

@@ -44,9 +44,16 @@ class RefineConfig:
     lr_pose: float = 0.01
     lr_thickness: float = 0.002
     correction_std: float = 0.02
+    surface_iters: int = 40
+    surface_res: int = 512
+    lr_surface: float = 0.001
+    surface_smooth: float = 1.0
+    surface_std: float = 0.02
     texture_iters: int = 60
     shading_spp: int = 16
     anchor: float = 1.0
+    seen_weight: float = 0.25
+    texture_supersample: int = 3
 
 
 @dataclass
@@ -134,8 +141,85 @@ def refine_geometry(avatar, mask: np.ndarray, fit, body, cfg: RefineConfig):
             out.rest_vertices[0].cpu().numpy().astype(np.float32), pose, new_cam, st, info)
 
 
+def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
+    """Phase 1b: a per-vertex offset along the rest normals, on top of phase 1's clothing, moved
+    by the differentiable silhouette at (up to) the photo's own resolution. Returns (vertices
+    (V, 3), offsets (V, 3), rest vertices, info)."""
+    import cv2
+
+    from diffav.avatar.assemble import avatar_render_mesh
+    from diffav.photo.prior import PoseSpace
+    from diffav.registration.surface import uniform_laplacian
+    from diffav.render.bridge import DiffRenderConfig, DiffRenderer
+
+    H, W = mask.shape
+    s = min(1.0, cfg.surface_res / max(H, W))
+    sw, sh = max(8, round(W * s)), max(8, round(H * s))
+    cam = camera.resized(sw, sh) if (sw, sh) != (W, H) else camera
+    cam.K[1, 1] = cam.K[0, 0]
+    m = torch.from_numpy(cv2.resize(mask.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA) if s < 1 else mask.astype(np.float32))[..., None]
+    mesh, split = avatar_render_mesh(avatar)
+    outline = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=cfg.spp, mode="silhouette"))
+    index = torch.from_numpy(split.vertex_index)
+    space = PoseSpace(body)
+    normals = space.rest_normals
+    L = uniform_laplacian(avatar.faces, len(avatar.offsets)).to(body.dtype)
+    offsets0 = torch.from_numpy(avatar.offsets)[None].to(body.dtype)
+    shape = torch.from_numpy(avatar.shape)[None].to(body.dtype)
+    pose = torch.from_numpy(avatar.pose)[None].to(body.dtype)
+    R, t = torch.from_numpy(cam.R).to(body.dtype), torch.from_numpy(cam.t).to(body.dtype)
+    d = torch.zeros(len(avatar.offsets), dtype=body.dtype, requires_grad=True)
+    opt = torch.optim.Adam([d], lr=cfg.lr_surface)
+    area = m.sum().clamp(min=1.0)
+    # The Laplacian is scaled to the pixel size: a bump one pixel wide costs as much as it gains.
+    px = float(np.median(np.abs(t.numpy()[2]))) / float(cam.K[0, 0])
+    losses, ious = [], []
+    best = (float("inf"), None)
+    for i in range(cfg.surface_iters):
+        opt.zero_grad()
+        v = body(pose=pose, shape=shape, offsets=offsets0 + (d[:, None] * normals)[None]).vertices[0]
+        sil = outline(v[index].float(), seed=1000 + i)
+        sil_loss = (sil - m).pow(2).sum() / area
+        reg = cfg.surface_smooth * (torch.sparse.mm(L, d[:, None]) / px).pow(2).mean() + (d / cfg.surface_std).pow(2).mean() * 1e-3
+        (sil_loss + reg).backward()
+        value = float(sil_loss.detach())
+        if value < best[0]:
+            best = (value, d.detach().clone())
+        opt.step()
+        losses.append(value)
+        a, b = sil.detach() > 0.5, m > 0.5
+        ious.append(float((a & b).sum() / (a | b).sum().clamp(min=1)))
+    if best[1] is not None:
+        d.data = best[1]
+    with torch.no_grad():
+        off = offsets0 + (d[:, None] * normals)[None]
+        out = body(pose=pose, shape=shape, offsets=off)
+    info = {"surface_loss_first": losses[0] if losses else None, "surface_loss_best": best[0] if losses else None,
+            "surface_iou_first": ious[0] if ious else None, "surface_iou_last": ious[-1] if ious else None,
+            "surface_offset_max_mm": float(d.detach().abs().max()) * 1000.0, "surface_res": [sw, sh]}
+    return (out.vertices[0].cpu().numpy().astype(np.float32), off[0].cpu().numpy().astype(np.float32),
+            out.rest_vertices[0].cpu().numpy().astype(np.float32), info)
+
+
+def texel_footprint(uv: np.ndarray, weight: np.ndarray, size: int) -> np.ndarray:
+    """(size, size) float64: the bilinear weights that samples at ``uv`` ((N, 2), v up) with
+    ``weight`` ((N,)) put on each texel (row 0 at v = 1)."""
+    seen = np.zeros((size, size), np.float64)
+    xy = np.stack([uv[:, 0] * size - 0.5, (1.0 - uv[:, 1]) * size - 0.5], -1)
+    x0, y0 = np.floor(xy[:, 0]).astype(np.int64), np.floor(xy[:, 1]).astype(np.int64)
+    fx, fy = xy[:, 0] - x0, xy[:, 1] - y0
+    for dx, dy, w in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
+        np.add.at(seen, (np.clip(y0 + dy, 0, size - 1), np.clip(x0 + dx, 0, size - 1)), w * weight)
+    return seen
+
+
 def refine_texture(avatar, photo_srgb: np.ndarray, mask: np.ndarray, camera, visible: np.ndarray, cfg: RefineConfig) -> tuple[np.ndarray, dict]:
-    """Phase 2 (see the module docstring): the (T, T, 3) sRGB texture, and what the solve did."""
+    """Phase 2 (see the module docstring): the (T, T, 3) sRGB texture, and what the solve did.
+
+    A photo pixel is the box-filtered mean over its area (the renderer's ``box`` filter), and on
+    a 512² texture a face pixel covers several texels: a solve through the pixel centres alone
+    moves a quarter of them and leaves the rest to show through in the check. So each pixel is
+    predicted from ``texture_supersample``² sub-pixel samples of the UV pass and the shading."""
     import cv2
 
     from diffav.avatar.assemble import avatar_render_mesh
@@ -143,31 +227,50 @@ def refine_texture(avatar, photo_srgb: np.ndarray, mask: np.ndarray, camera, vis
     from diffav.photo.flat import FlatView, background_plate
     from diffav.render.passes import render_rgb, render_surface
 
+    H, W = mask.shape
+    k = max(1, int(cfg.texture_supersample))
+    fine = camera.resized(W * k, H * k) if k > 1 else camera
     mesh, _ = avatar_render_mesh(avatar)
     white = replace(mesh, texture=np.ones((4, 4, 3), np.float32))
-    view = FlatView([white], camera, (0.0, 0.0, 0.0), cfg.shading_spp)
-    view.rs.set_camera(camera)
-    lit = render_rgb(view.rs, cfg.shading_spp, 0)  # over black: what a white avatar sends, times coverage
+    spp = max(1, -(-cfg.shading_spp // (k * k)))
+    view = FlatView([white], fine, (0.0, 0.0, 0.0), spp)
+    view.rs.set_camera(fine)
+    lit = render_rgb(view.rs, spp, 0)  # over black: what a white avatar sends, times coverage
     surf = render_surface(view.rs)
-    # A pixel of the re-render is  white_shading x texture + (1 - coverage) x backdrop; the
-    # silhouette's pixels (most of the error) are solved too, against the photo's own backdrop.
+    # A pixel of the re-render is  mean over its area of (white shading x texture) + (1 - coverage)
+    # x backdrop; the silhouette's pixels (most of the error) are solved too, against the photo's
+    # own backdrop.
+    alpha = lit.alpha.reshape(H, k, W, k).mean((1, 3))
     plate = background_plate(photo_srgb, mask)
-    use = surf.mask & mask & (lit.rgb.mean(-1) > 0.02)
+    use_px = mask & (alpha > 0.02)
+    pix = np.full((H, W), -1, np.int64)
+    pix[use_px] = np.arange(int(use_px.sum()))
+    sub_pix = np.repeat(np.repeat(pix, k, 0), k, 1)
+    sub = surf.mask & (sub_pix >= 0)
     T = avatar.texture.shape[0]
-    uv = torch.from_numpy(surf.uv[use]).float()
+    uv_np = surf.uv[sub]
+    uv = torch.from_numpy(uv_np).float()
     grid = torch.stack([uv[:, 0] * 2 - 1, (1 - uv[:, 1]) * 2 - 1], -1)[None, None]  # row 0 is v = 1
+    owner = torch.from_numpy(sub_pix[sub])
+    S = torch.from_numpy(lit.rgb[sub]).float() / (k * k)
     photo_lin = srgb_to_linear(np.asarray(photo_srgb, np.float32))
-    target = torch.from_numpy((photo_lin - (1.0 - lit.alpha)[..., None] * plate)[use]).float()
-    S = torch.from_numpy(lit.rgb[use]).float()
+    target = torch.from_numpy((photo_lin - (1.0 - alpha)[..., None] * plate)[use_px]).float()
     tex0 = torch.from_numpy(srgb_to_linear(avatar.texture).astype(np.float32)).permute(2, 0, 1)[None]
-    free = torch.from_numpy(cv2.resize(visible.astype(np.float32), (T, T), interpolation=cv2.INTER_LINEAR).clip(0, 1))[None, None]
+    # Free: the texels this render's pixels see (their bilinear footprint), or the partial map saw.
+    # The partial map's visibility alone is too strict here: it was taken through an eroded mask
+    # and without grazing texels, and exactly those texels make the silhouette and the eyes.
+    seen = texel_footprint(uv_np, np.full(len(uv_np), 1.0 / (k * k)), T)
+    partial_seen = cv2.resize(visible.astype(np.float32), (T, T), interpolation=cv2.INTER_LINEAR)
+    free = torch.from_numpy(np.maximum(np.clip(seen / cfg.seen_weight, 0, 1), partial_seen).clip(0, 1).astype(np.float32))[None, None]
     tex = tex0.clone().requires_grad_(True)
     opt = torch.optim.Adam([tex], lr=0.05)
     first = last = float("nan")
+    n = int(use_px.sum())
     for i in range(cfg.texture_iters):
         opt.zero_grad()
         col = torch.nn.functional.grid_sample(tex, grid, mode="bilinear", align_corners=False)[0, :, 0].T  # (N, 3)
-        fit_loss = ((S * col - target).pow(2) + 1e-4).sqrt().mean()  # Charbonnier: where pixels disagree on a texel, most of them win
+        pred = torch.zeros(n, 3).index_add_(0, owner, S * col)
+        fit_loss = ((pred - target).pow(2) + 1e-4).sqrt().mean()  # Charbonnier: where pixels disagree on a texel, most of them win
         loss = fit_loss + cfg.anchor * ((1 - free) * (tex - tex0).pow(2)).mean()
         loss.backward()
         opt.step()
@@ -176,7 +279,7 @@ def refine_texture(avatar, photo_srgb: np.ndarray, mask: np.ndarray, camera, vis
         last = float(fit_loss.detach())
         first = last if i == 0 else first
     out = np.clip(linear_to_srgb(tex.detach()[0].permute(1, 2, 0).numpy()), 0.0, 1.0).astype(np.float32)
-    return out, {"pixels": int(use.sum()), "texture_loss_first": first, "texture_loss_last": last}
+    return out, {"pixels": n, "texture_loss_first": first, "texture_loss_last": last, "texture_supersample": k}
 
 
 def refine_avatar(avatar, partial, photo, mask: np.ndarray, fit, body, cfg: RefineConfig | None = None, check_spp: int = 16) -> Refined:
@@ -202,6 +305,11 @@ def refine_avatar(avatar, partial, photo, mask: np.ndarray, fit, body, cfg: Refi
             bare = body(pose=torch.from_numpy(pose)[None].to(body.dtype), shape=torch.from_numpy(avatar.shape)[None].to(body.dtype))
         fit = replace(fit, pose=pose, camera=cam, vertices=bare.vertices[0].float().numpy(), joints=bare.joints[0].float().numpy(),
                       state=st.detached(), clothed_vertices=vertices)
+    if cfg.surface_iters > 0:
+        vertices, offsets, rest, sinfo = refine_surface(avatar, mask, fit.camera, body, cfg)
+        info.update(sinfo)
+        avatar = replace(avatar, vertices=vertices, offsets=offsets, rest_vertices=rest)
+        fit = replace(fit, clothed_vertices=vertices)
     info["geometry_seconds"] = round(time.perf_counter() - t0, 3)
     t1 = time.perf_counter()
     texture, tinfo = refine_texture(avatar, photo.srgb, mask, fit.camera, partial.visibility, cfg)

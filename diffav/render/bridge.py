@@ -37,12 +37,17 @@ class DiffRenderConfig:
         mode: ``rgb`` renders the lit, textured mesh over the preset's ambient colour;
             ``silhouette`` renders 1 on the subject and 0 elsewhere (black subject on a white dome,
             inverted).
+        deterministic: run the backward pass on one Dr.Jit thread. Its gradients are scattered
+            into the vertices with float atomics, and with several threads their order (so the
+            last bits of the sum) changes from run to run; an optimisation then drifts apart.
+            One thread costs about 2x in the backward on 2 cores (the forward keeps them all).
     """
 
     spp: int = 2
     integrator: str = "direct_projective"
     guiding: str = "none"
     mode: str = "rgb"
+    deterministic: bool = True
 
     def __post_init__(self):
         if self.spp <= 0:
@@ -144,7 +149,35 @@ class DiffRenderer:
         elif texture.shape != tuple(self.mesh.texture.shape):
             raise InputError(f"texture must be {tuple(self.mesh.texture.shape)}, got {tuple(texture.shape)}")
         # Inputs must be float32 and contiguous for the zero-copy DLPack exchange.
-        return self._fn(vertices.float().contiguous(), texture.float().contiguous(), int(self.config.spp), int(seed))
+        v, tex = vertices.float().contiguous(), texture.float().contiguous()
+        out = self._fn(v, tex, int(self.config.spp), int(seed))
+        if self.config.deterministic and out.requires_grad:
+            self._single_threaded_backward(out, [x for x in (v, tex) if x.requires_grad])
+        return out
+
+    def _single_threaded_backward(self, out: torch.Tensor, inputs: list[torch.Tensor]) -> None:
+        """One Dr.Jit thread from the moment the image's gradient arrives until the inputs' have
+        been computed (tensor hooks fire in exactly that order), then the threads as before."""
+        dr = self._dr
+        before = dr.thread_count()
+        if before <= 1 or not inputs:
+            return
+        state = {"restored": False}
+
+        def start(grad):
+            dr.set_thread_count(1)
+            state["restored"] = False
+            return grad
+
+        def stop(grad):
+            if not state["restored"]:
+                dr.set_thread_count(before)
+                state["restored"] = True
+            return grad
+
+        out.register_hook(start)
+        for x in inputs:
+            x.register_hook(stop)
 
     def set_camera(self, camera: Camera) -> None:
         """Change the view (same resolution)."""
