@@ -40,6 +40,25 @@ def test_marker_lands_where_json_projects_it(backend, tmp_path, offset):
         assert abs(xs.mean() - proj[0]) < 0.5 and abs(ys.mean() - proj[1]) < 0.5, (xs.mean(), ys.mean(), proj)
 
 
+def test_cropped_camera_renders_the_same_pixels(backend):
+    """A crop renders pixel for pixel the window of the full view (projection and surface pass)."""
+    from diffav.render.passes import render_surface
+    from diffav.render.scene import RenderScene, ScenePreset
+
+    R, t = look_at([0.4, 0.3, 2.5], [0.0, 0.0, 0.0])
+    cam = Camera(intrinsics(96, 80, 45.0), R, t, 96, 80, "c")
+    crop = cam.cropped(17, 9, 50, 44)
+    p = np.array([[0.1, -0.05, 0.2]])
+    np.testing.assert_allclose(crop.project(p)[0], cam.project(p)[0] - [17, 9], atol=1e-9)
+    mesh = _marker([0.05, 0.02, 0.0], radius=0.25)
+    full = render_surface(RenderScene([mesh], cam, ScenePreset(lights=[], ambient=1.0)))
+    part = render_surface(RenderScene([mesh], crop, ScenePreset(lights=[], ambient=1.0)))
+    window = full.mask[9:53, 17:67]
+    assert window.sum() > 100 and window.sum() < window.size
+    assert (part.mask == window).mean() > 0.995
+    np.testing.assert_allclose(part.depth[part.mask & window], full.depth[9:53, 17:67][part.mask & window], atol=1e-4)
+
+
 def test_depth_pass_matches_projection_depth(backend):
     from diffav.render.passes import render_surface
     from diffav.render.scene import RenderScene, ScenePreset

@@ -49,8 +49,9 @@ class PhotoAvatarConfig:
         focal_px: focal length in pixels of the original photo; None: EXIF, else focal_35mm.
         focal_35mm: 35 mm-equivalent focal length used when the photo has no EXIF focal.
         max_side: the job works on the photo scaled to at most this many pixels.
-        refine: optimise the visible texels and a small camera/pose correction against the photo.
-        refine_iters: refinement iterations.
+        refine: optimise a small camera/pose correction, the outline (per-vertex) and the seen texels against the photo.
+        refine_iters: refinement iterations of the pose, camera and clothing thickness.
+        refine_surface_iters: refinement iterations of the per-vertex surface (0: none).
         keypoint_iters: keypoint-fit iterations (pose, shape, camera).
         silhouette_iters: differentiable-silhouette iterations (0: keypoints only).
         silhouette_res: long side of the silhouette renders, pixels.
@@ -78,6 +79,7 @@ class PhotoAvatarConfig:
     max_side: int = 1024
     refine: bool = False
     refine_iters: int = 40
+    refine_surface_iters: int = 40
     keypoint_iters: int = 200
     silhouette_iters: int = 40
     silhouette_res: int = 160
@@ -97,7 +99,7 @@ class PhotoAvatarConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
                 raise InputError(f"--{name.replace('_', '-')} must be a positive integer, got {v!r}")
-        for name in ("refine_iters", "keypoint_iters", "silhouette_iters", "views"):
+        for name in ("refine_iters", "refine_surface_iters", "keypoint_iters", "silhouette_iters", "views"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise InputError(f"--{name.replace('_', '-')} must be a non-negative integer, got {v!r}")
@@ -354,7 +356,7 @@ def run_photo_avatar(cfg: PhotoAvatarConfig, fit_config=None) -> dict:
             from diffav.photo.refine import RefineConfig, refine_avatar
 
             refined = st.run("refine", refine_avatar, avatar, partial, photo, evidence.mask, fit, body,
-                             RefineConfig(iters=cfg.refine_iters), cfg.spp)
+                             RefineConfig(iters=cfg.refine_iters, surface_iters=cfg.refine_surface_iters), cfg.spp)
             avatar, fit = refined.avatar, refined.fit
             mesh, _ = avatar_render_mesh(avatar)
         outputs = st.run("export", write_outputs, out, avatar, completion, partial, fit_record(body, photo, fit, evidence, focal))

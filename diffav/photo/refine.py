@@ -1,21 +1,28 @@
 """``--refine``: make the avatar match its photo.
 
-Two phases, each where its gradient is clean:
+Three phases, each where its gradient is clean:
 
-1. Geometry. Mitsuba's differentiable silhouette of the avatar (its clothed surface, through
+1. Pose. Mitsuba's differentiable silhouette of the avatar (its clothed surface, through
    :class:`~diffav.render.bridge.DiffRenderer`, edge gradients by projective sampling) against the
    person mask moves a small camera correction (rotation and translation in the camera frame),
    the fit's pose parameters and a per-part clothing thickness on top of the completion's
    offsets, each held near where it started.
-2. Texture, by deferred shading through the renderer's exact passes: the refined avatar's UV pass
+2. Surface. The same silhouette, now at the photo's own resolution (up to ``surface_res``),
+   moves each vertex along its rest normal, with a Laplacian that keeps the change smooth at
+   the scale of a pixel. Phase 1 leaves the outline a pixel or two off, and most of the
+   re-render error lay in that ring; the offsets live in the rest pose, so reposing keeps them.
+3. Texture, by deferred shading through the renderer's exact passes: the refined avatar's UV pass
    says which texel every photo pixel sees, and a path-traced render of the avatar in white under
-   the even light of the check (:mod:`diffav.photo.flat`) gives each pixel's shading S. The visible
-   texels are then solved so that S x texture reproduces the photo (least squares over the pixels
-   away from the silhouette), while unseen texels are anchored to the completion. Optimising the
-   texture through noisy Monte Carlo gradients instead left the noise in the texture (SSIM fell)
-   at the sample counts a CPU affords; with S fixed this is exact and takes a second. Silhouette
-   pixels are part of the solve: their colour is S x texture plus the uncovered fraction of the
-   photo's backdrop (:func:`~diffav.photo.flat.background_plate`), as the check composites them.
+   the even light of the check (:mod:`diffav.photo.flat`) gives each pixel's shading S. The seen
+   texels are then solved so that S x texture, averaged over each pixel's area, reproduces the
+   photo, while unseen texels are anchored to the completion. Optimising the texture through
+   noisy Monte Carlo gradients instead left the noise in the texture (SSIM fell) at the sample
+   counts a CPU affords; with S fixed this is exact and takes a second or two. Silhouette pixels
+   are part of the solve: their colour is S x texture plus the uncovered fraction of the photo's
+   backdrop (:func:`~diffav.photo.flat.background_plate`), as the check composites them.
+
+The renders cover only the person's window of the photo (:func:`person_window`), and the
+backward passes run on one Dr.Jit thread, so the same input gives the same avatar.
 """
 
 from __future__ import annotations
@@ -30,11 +37,16 @@ import torch
 @dataclass
 class RefineConfig:
     """Attributes:
-    iters: geometry steps. res: long side of the silhouette renders, pixels. spp: their samples.
+    iters: pose steps (phase 1). res: long side of their silhouette renders, pixels. spp: samples.
     lr_camera, lr_pose, lr_thickness: Adam steps of the camera (radians, metres), pose and
         per-part clothing thickness (metres) corrections. correction_std: their prior std.
-    texture_iters: texture solver steps. shading_spp: samples of the white shading render.
-    anchor: weight holding unseen texels to the completion.
+    surface_iters: per-vertex steps (phase 2; 0 skips it). surface_res: long side of their renders
+        (at most the photo's). lr_surface: their Adam step, metres. surface_smooth: weight of the
+        Laplacian, per pixel of size. surface_std: prior std of the offsets, metres.
+    texture_iters: texture solver steps. shading_spp: samples per pixel of the white shading
+        render. texture_supersample: sub-pixel samples per side in the texture solve.
+    anchor: weight holding unseen texels to the completion. seen_weight: the pixel-area footprint
+        at which a texel counts as fully seen.
     """
 
     iters: int = 40
@@ -66,6 +78,16 @@ class Refined:
     info: dict
 
 
+def person_window(mask: np.ndarray, pad: int) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1): the mask's bounding box grown by ``pad`` pixels, inside the image (the
+    whole image when the mask is empty)."""
+    ys, xs = np.nonzero(mask)
+    H, W = mask.shape
+    if len(xs) == 0:
+        return 0, 0, W, H
+    return max(0, int(xs.min()) - pad), max(0, int(ys.min()) - pad), min(W, int(xs.max()) + 1 + pad), min(H, int(ys.max()) + 1 + pad)
+
+
 def refine_geometry(avatar, mask: np.ndarray, fit, body, cfg: RefineConfig):
     """Phase 1 (see the module docstring). Returns (vertices (V, 3), offsets (V, 3), rest
     vertices, pose (J, 3), camera, state, info)."""
@@ -82,7 +104,10 @@ def refine_geometry(avatar, mask: np.ndarray, fit, body, cfg: RefineConfig):
     sw, sh = max(8, round(W * s)), max(8, round(H * s))
     cam = fit.camera.resized(sw, sh)
     cam.K[1, 1] = cam.K[0, 0]
-    m = torch.from_numpy(cv2.resize(mask.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA))[..., None]
+    m_full = cv2.resize(mask.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA)
+    x0, y0, x1, y1 = person_window(m_full > 0.5, pad=max(8, round(0.06 * max(sw, sh))))
+    cam = cam.cropped(x0, y0, x1 - x0, y1 - y0)
+    m = torch.from_numpy(np.ascontiguousarray(m_full[y0:y1, x0:x1]))[..., None]
     mesh, split = avatar_render_mesh(avatar)
     outline = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=cfg.spp, mode="silhouette"))
     index = torch.from_numpy(split.vertex_index)
@@ -157,7 +182,11 @@ def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
     sw, sh = max(8, round(W * s)), max(8, round(H * s))
     cam = camera.resized(sw, sh) if (sw, sh) != (W, H) else camera
     cam.K[1, 1] = cam.K[0, 0]
-    m = torch.from_numpy(cv2.resize(mask.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA) if s < 1 else mask.astype(np.float32))[..., None]
+    m_full = cv2.resize(mask.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA) if s < 1 else mask.astype(np.float32)
+    # Render only the person's window: the backward's cost is per pixel, and most are backdrop.
+    x0, y0, x1, y1 = person_window(m_full > 0.5, pad=max(8, round(0.04 * max(sw, sh))))
+    cam = cam.cropped(x0, y0, x1 - x0, y1 - y0)
+    m = torch.from_numpy(np.ascontiguousarray(m_full[y0:y1, x0:x1]))[..., None]
     mesh, split = avatar_render_mesh(avatar)
     outline = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=cfg.spp, mode="silhouette"))
     index = torch.from_numpy(split.vertex_index)
@@ -196,7 +225,7 @@ def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
         out = body(pose=pose, shape=shape, offsets=off)
     info = {"surface_loss_first": losses[0] if losses else None, "surface_loss_best": best[0] if losses else None,
             "surface_iou_first": ious[0] if ious else None, "surface_iou_last": ious[-1] if ious else None,
-            "surface_offset_max_mm": float(d.detach().abs().max()) * 1000.0, "surface_res": [sw, sh]}
+            "surface_offset_max_mm": float(d.detach().abs().max()) * 1000.0, "surface_res": [sw, sh], "surface_window": [x1 - x0, y1 - y0]}
     return (out.vertices[0].cpu().numpy().astype(np.float32), off[0].cpu().numpy().astype(np.float32),
             out.rest_vertices[0].cpu().numpy().astype(np.float32), info)
 
@@ -227,9 +256,11 @@ def refine_texture(avatar, photo_srgb: np.ndarray, mask: np.ndarray, camera, vis
     from diffav.photo.flat import FlatView, background_plate
     from diffav.render.passes import render_rgb, render_surface
 
-    H, W = mask.shape
     k = max(1, int(cfg.texture_supersample))
-    fine = camera.resized(W * k, H * k) if k > 1 else camera
+    x0, y0, x1, y1 = person_window(mask, pad=2)
+    window = camera.cropped(x0, y0, x1 - x0, y1 - y0)
+    H, W = y1 - y0, x1 - x0
+    fine = window.resized(W * k, H * k) if k > 1 else window
     mesh, _ = avatar_render_mesh(avatar)
     white = replace(mesh, texture=np.ones((4, 4, 3), np.float32))
     spp = max(1, -(-cfg.shading_spp // (k * k)))
@@ -241,7 +272,8 @@ def refine_texture(avatar, photo_srgb: np.ndarray, mask: np.ndarray, camera, vis
     # x backdrop; the silhouette's pixels (most of the error) are solved too, against the photo's
     # own backdrop.
     alpha = lit.alpha.reshape(H, k, W, k).mean((1, 3))
-    plate = background_plate(photo_srgb, mask)
+    plate = background_plate(photo_srgb, mask)[y0:y1, x0:x1]
+    photo_srgb, mask = photo_srgb[y0:y1, x0:x1], mask[y0:y1, x0:x1]
     use_px = mask & (alpha > 0.02)
     pix = np.full((H, W), -1, np.int64)
     pix[use_px] = np.arange(int(use_px.sum()))
@@ -306,7 +338,9 @@ def refine_avatar(avatar, partial, photo, mask: np.ndarray, fit, body, cfg: Refi
         fit = replace(fit, pose=pose, camera=cam, vertices=bare.vertices[0].float().numpy(), joints=bare.joints[0].float().numpy(),
                       state=st.detached(), clothed_vertices=vertices)
     if cfg.surface_iters > 0:
+        ts = time.perf_counter()
         vertices, offsets, rest, sinfo = refine_surface(avatar, mask, fit.camera, body, cfg)
+        sinfo["surface_seconds"] = round(time.perf_counter() - ts, 3)
         info.update(sinfo)
         avatar = replace(avatar, vertices=vertices, offsets=offsets, rest_vertices=rest)
         fit = replace(fit, clothed_vertices=vertices)

@@ -85,6 +85,14 @@ class Camera:
         K[1, 2] = (self.K[1, 2] + 0.5) * sy - 0.5
         return Camera(K, self.R, self.t, width, height, self.name)
 
+    def cropped(self, x0: int, y0: int, width: int, height: int) -> "Camera":
+        """The window of ``width`` x ``height`` pixels whose top-left pixel is (x0, y0): a pixel
+        of the crop sees exactly what pixel (x0 + x, y0 + y) of this camera sees."""
+        K = self.K.copy()
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+        return Camera(K, self.R, self.t, int(width), int(height), self.name)
+
     def to_dict(self) -> dict:
         return {
             "name": self.name,
