@@ -196,12 +196,11 @@ def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
     offsets0 = torch.from_numpy(avatar.offsets)[None].to(body.dtype)
     shape = torch.from_numpy(avatar.shape)[None].to(body.dtype)
     pose = torch.from_numpy(avatar.pose)[None].to(body.dtype)
-    R, t = torch.from_numpy(cam.R).to(body.dtype), torch.from_numpy(cam.t).to(body.dtype)
     d = torch.zeros(len(avatar.offsets), dtype=body.dtype, requires_grad=True)
     opt = torch.optim.Adam([d], lr=cfg.lr_surface)
     area = m.sum().clamp(min=1.0)
     # The Laplacian is scaled to the pixel size: a bump one pixel wide costs as much as it gains.
-    px = float(np.median(np.abs(t.numpy()[2]))) / float(cam.K[0, 0])
+    px = abs(float(cam.t[2])) / float(cam.K[0, 0])
     losses, ious = [], []
     best = (float("inf"), None)
     for i in range(cfg.surface_iters):
