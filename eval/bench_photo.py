@@ -188,7 +188,7 @@ def main():
     for dy in CHECK_YAWS:
         b = np.mean([r[6]["before"][dy] for r in results])
         a = np.mean([r[6]["after"][dy] for r in results])
-        row("silhouette IoU vs truth, " + (f"novel view: photo camera + {dy:g}°" if dy else "the photo's own view (orbit camera)"), cfgtxt + ", centres aligned", f"{b:.3f} -> {a:.3f} (before -> after refinement)")
+        row("silhouette IoU vs truth, " + (f"novel view: photo camera + {dy:g}°" if dy else "the photo's own view (orbit camera)"), cfgtxt + ", scaled to the true depth along the photo rays", f"{b:.3f} -> {a:.3f} (before -> after refinement)")
     row("partial UV coverage", cfgtxt, f"{np.mean([r[0]['metrics']['partial']['coverage'] for r in results]):.1%}")
     labels = results[0][0]["input"]["labels"]
     row("garment labels used", cfgtxt, labels)

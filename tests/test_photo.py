@@ -241,6 +241,82 @@ def test_partial_maps_never_take_background(synth, fitted, body):
     assert pm.confidence[~pm.visibility].max() == 0 and pm.confidence[pm.visibility].min() > 0.2
 
 
+# ------------------------------------------------------------------------------ refinement
+
+
+@pytest.fixture(scope="module")
+def pre_refine(synth, fitted, body, tiny_models):
+    """The avatar the job would refine: the fitted body, the (untrained) completion, the
+    photo's own colours on the texels it sees."""
+    from diffav.avatar.assemble import assemble_avatar
+    from diffav.completion.model import Completer
+    from diffav.photo.inputs import load_photo
+    from diffav.photo.partial import photo_partial_maps
+    from diffav.photo.pipeline import complete_maps, photo_texture
+
+    sp, files = synth
+    photo = load_photo(str(files["photo"]), 1024)
+    completer = Completer.load(tiny_models)
+    partial = photo_partial_maps(photo.srgb, sp.mask, body, fitted.clothed_vertices, fitted.camera, completer.uv_res, sp.labels)
+    avatar = assemble_avatar(body, complete_maps(completer, partial), shape=fitted.shape, pose=fitted.pose, texture_size=256)
+    return photo_texture(avatar, photo, sp.mask, body, fitted), partial, photo
+
+
+def test_person_window_and_texel_footprint():
+    from diffav.photo.refine import person_window, texel_footprint
+
+    m = np.zeros((40, 60), bool)
+    m[10:20, 30:35] = True
+    assert person_window(m, 3) == (27, 7, 38, 23)
+    assert person_window(m, 50) == (0, 0, 60, 40)
+    assert person_window(np.zeros((5, 7), bool), 2) == (0, 0, 7, 5)
+    # A sample on a texel centre puts its whole weight there; one between four texels splits it.
+    uv = np.array([[2.5 / 8, 1 - 3.5 / 8], [3.0 / 8, 1 - 5.0 / 8]])
+    seen = texel_footprint(uv, np.array([1.0, 2.0]), 8)
+    assert seen.sum() == pytest.approx(3.0)
+    assert seen[3, 2] == pytest.approx(1.0)
+    np.testing.assert_allclose(seen[4:6, 2:4], 0.5)
+
+
+def test_surface_phase_tightens_the_outline(synth, fitted, body, pre_refine):
+    """Per-vertex offsets moved by the differentiable silhouette raise the outline's IoU with
+    the mask, with offsets of millimetres to centimetres (not spikes)."""
+    from diffav.photo.refine import RefineConfig, refine_surface
+
+    sp, _ = synth
+    avatar = pre_refine[0]
+    _, offsets, _, info = refine_surface(avatar, sp.mask, fitted.camera, body, RefineConfig(surface_iters=25, lr_surface=0.002))
+    assert info["surface_iou_last"] > info["surface_iou_first"] + 0.01, info
+    assert info["surface_iou_last"] > 0.95, info
+    change = np.linalg.norm(offsets - avatar.offsets, axis=1)
+    assert 0.002 < change.max() < 0.04 and np.median(change) < 0.003, (change.max(), np.median(change))
+
+
+def test_refinement_is_deterministic_and_lowers_the_error(synth, fitted, body, pre_refine):
+    """The same input gives the same refined avatar (Dr.Jit's backward on one thread), and the
+    re-render error falls."""
+    import drjit as dr
+
+    from diffav.avatar.assemble import avatar_render_mesh
+    from diffav.photo.flat import rerender_flat
+    from diffav.photo.refine import RefineConfig, refine_avatar
+
+    sp, _ = synth
+    avatar, partial, photo = pre_refine
+    cfg = RefineConfig(iters=6, surface_iters=6, texture_iters=30, shading_spp=8)
+    threads = dr.thread_count()
+    dr.set_thread_count(max(2, threads))  # several threads, as on any real machine
+    try:
+        a = refine_avatar(avatar, partial, photo, sp.mask, fitted, body, cfg, check_spp=8)
+        b = refine_avatar(avatar, partial, photo, sp.mask, fitted, body, cfg, check_spp=8)
+    finally:
+        dr.set_thread_count(threads)
+    np.testing.assert_array_equal(a.avatar.vertices, b.avatar.vertices)
+    np.testing.assert_array_equal(a.avatar.texture, b.avatar.texture)
+    before = rerender_flat(avatar_render_mesh(avatar)[0], fitted.camera, photo.srgb, sp.mask, 8)["metrics"]
+    assert a.rerender["metrics"]["psnr"] > before["psnr"] + 2.0, (before, a.rerender["metrics"])
+
+
 # ------------------------------------------------------------------------------ the command
 
 
@@ -251,7 +327,7 @@ def test_avatar_command_end_to_end_with_refinement(synth, tiny_models, tmp_path)
     out = tmp_path / "out"
     rc = main([str(files["photo"]), "--out", str(out), "--mask", str(files["mask"]), "--keypoints", str(files["keypoints"]),
                "--labels", str(files["labels"]), "--models", str(tiny_models), "--focal-px", str(sp.camera.K[0, 0]),
-               "--keypoint-iters", "80", "--silhouette-iters", "8", "--silhouette-res", "96", "--refine", "--refine-iters", "12",
+               "--keypoint-iters", "80", "--silhouette-iters", "8", "--silhouette-res", "96", "--refine", "--refine-iters", "12", "--refine-surface-iters", "10",
                "--views", "3", "--turntable-res", "64", "--spp", "4", "--texture-size", "128", "--repose", "walk",
                "--reshape", "weight=0.9", "--no-progress"])
     assert rc == 0
