@@ -88,29 +88,38 @@ def person_window(mask: np.ndarray, pad: int) -> tuple[int, int, int, int]:
     return max(0, int(xs.min()) - pad), max(0, int(ys.min()) - pad), min(W, int(xs.max()) + 1 + pad), min(H, int(ys.max()) + 1 + pad)
 
 
+def silhouette_setup(avatar, mask: np.ndarray, camera, res: int, pad: float, spp: int):
+    """The silhouette renderer of both geometry phases: the view scaled to a long side of at
+    most ``res`` and cropped to the person's window (grown by ``pad`` of that side), since the
+    backward's cost is per pixel and most pixels are backdrop. Returns (camera, (h, w, 1) mask,
+    DiffRenderer, (Vr,) body vertex of each render vertex)."""
+    import cv2
+
+    from diffav.avatar.assemble import avatar_render_mesh
+    from diffav.render.bridge import DiffRenderConfig, DiffRenderer
+
+    H, W = mask.shape
+    s = min(1.0, res / max(H, W))
+    sw, sh = max(8, round(W * s)), max(8, round(H * s))
+    cam = camera.resized(sw, sh) if (sw, sh) != (W, H) else camera
+    cam.K[1, 1] = cam.K[0, 0]
+    m = cv2.resize(mask.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA) if s < 1 else mask.astype(np.float32)
+    x0, y0, x1, y1 = person_window(m > 0.5, pad=max(8, round(pad * max(sw, sh))))
+    cam = cam.cropped(x0, y0, x1 - x0, y1 - y0)
+    mesh, split = avatar_render_mesh(avatar)
+    outline = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=spp, mode="silhouette"))
+    return cam, torch.from_numpy(np.ascontiguousarray(m[y0:y1, x0:x1]))[..., None], outline, torch.from_numpy(split.vertex_index)
+
+
 def refine_geometry(avatar, mask: np.ndarray, fit, body, cfg: RefineConfig):
     """Phase 1 (see the module docstring). Returns (vertices (V, 3), offsets (V, 3), rest
     vertices, pose (J, 3), camera, state, info)."""
-    import cv2
     import roma
 
-    from diffav.avatar.assemble import avatar_render_mesh
     from diffav.photo.prior import PoseSpace
-    from diffav.render.bridge import DiffRenderConfig, DiffRenderer
     from diffav.render.camera import Camera
 
-    H, W = mask.shape
-    s = cfg.res / max(H, W)
-    sw, sh = max(8, round(W * s)), max(8, round(H * s))
-    cam = fit.camera.resized(sw, sh)
-    cam.K[1, 1] = cam.K[0, 0]
-    m_full = cv2.resize(mask.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA)
-    x0, y0, x1, y1 = person_window(m_full > 0.5, pad=max(8, round(0.06 * max(sw, sh))))
-    cam = cam.cropped(x0, y0, x1 - x0, y1 - y0)
-    m = torch.from_numpy(np.ascontiguousarray(m_full[y0:y1, x0:x1]))[..., None]
-    mesh, split = avatar_render_mesh(avatar)
-    outline = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=cfg.spp, mode="silhouette"))
-    index = torch.from_numpy(split.vertex_index)
+    cam, m, outline, index = silhouette_setup(avatar, mask, fit.camera, cfg.res, 0.06, cfg.spp)
 
     space = PoseSpace(body)
     st = fit.state.detached()
@@ -167,29 +176,14 @@ def refine_geometry(avatar, mask: np.ndarray, fit, body, cfg: RefineConfig):
 
 
 def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
-    """Phase 1b: a per-vertex offset along the rest normals, on top of phase 1's clothing, moved
+    """Phase 2: a per-vertex offset along the rest normals, on top of phase 1's clothing, moved
     by the differentiable silhouette at (up to) the photo's own resolution. Returns (vertices
     (V, 3), offsets (V, 3), rest vertices, info)."""
-    import cv2
 
-    from diffav.avatar.assemble import avatar_render_mesh
     from diffav.photo.prior import PoseSpace
     from diffav.registration.surface import uniform_laplacian
-    from diffav.render.bridge import DiffRenderConfig, DiffRenderer
 
-    H, W = mask.shape
-    s = min(1.0, cfg.surface_res / max(H, W))
-    sw, sh = max(8, round(W * s)), max(8, round(H * s))
-    cam = camera.resized(sw, sh) if (sw, sh) != (W, H) else camera
-    cam.K[1, 1] = cam.K[0, 0]
-    m_full = cv2.resize(mask.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA) if s < 1 else mask.astype(np.float32)
-    # Render only the person's window: the backward's cost is per pixel, and most are backdrop.
-    x0, y0, x1, y1 = person_window(m_full > 0.5, pad=max(8, round(0.04 * max(sw, sh))))
-    cam = cam.cropped(x0, y0, x1 - x0, y1 - y0)
-    m = torch.from_numpy(np.ascontiguousarray(m_full[y0:y1, x0:x1]))[..., None]
-    mesh, split = avatar_render_mesh(avatar)
-    outline = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=cfg.spp, mode="silhouette"))
-    index = torch.from_numpy(split.vertex_index)
+    cam, m, outline, index = silhouette_setup(avatar, mask, camera, cfg.surface_res, 0.04, cfg.spp)
     space = PoseSpace(body)
     normals = space.rest_normals
     L = uniform_laplacian(avatar.faces, len(avatar.offsets)).to(body.dtype)
@@ -224,7 +218,7 @@ def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
         out = body(pose=pose, shape=shape, offsets=off)
     info = {"surface_loss_first": losses[0] if losses else None, "surface_loss_best": best[0] if losses else None,
             "surface_iou_first": ious[0] if ious else None, "surface_iou_last": ious[-1] if ious else None,
-            "surface_offset_max_mm": float(d.detach().abs().max()) * 1000.0, "surface_res": [sw, sh], "surface_window": [x1 - x0, y1 - y0]}
+            "surface_offset_max_mm": float(d.detach().abs().max()) * 1000.0, "surface_window": [cam.width, cam.height]}
     return (out.vertices[0].cpu().numpy().astype(np.float32), off[0].cpu().numpy().astype(np.float32),
             out.rest_vertices[0].cpu().numpy().astype(np.float32), info)
 
@@ -242,7 +236,7 @@ def texel_footprint(uv: np.ndarray, weight: np.ndarray, size: int) -> np.ndarray
 
 
 def refine_texture(avatar, photo_srgb: np.ndarray, mask: np.ndarray, camera, visible: np.ndarray, cfg: RefineConfig) -> tuple[np.ndarray, dict]:
-    """Phase 2 (see the module docstring): the (T, T, 3) sRGB texture, and what the solve did.
+    """Phase 3 (see the module docstring): the (T, T, 3) sRGB texture, and what the solve did.
 
     A photo pixel is the box-filtered mean over its area (the renderer's ``box`` filter), and on
     a 512² texture a face pixel covers several texels: a solve through the pixel centres alone
