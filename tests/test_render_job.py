@@ -500,3 +500,17 @@ def test_default_body_parts_and_segmentation(tmp_path):
     for name in ("skin", "upper", "lower"):
         assert GARMENT_LABELS.index(name) in labels, (name, labels)
     assert (e["part"][e["A"] == 0] == 0).all()
+
+
+def test_contact_sheet_label_outline_follows_its_text():
+    """The dark outline hugs the light label: it ends within 2 px of where the text ends (a
+    thick copy of the text used to drift a glyph past it on long labels)."""
+    from diffav.render.outputs import contact_sheet
+
+    grey = np.full((100, 300, 3), 128, np.uint8)
+    sheet = contact_sheet([grey], columns=1, labels=["error, SSIM 0.826 and then some more"], tile=100)
+    band = sheet[:24].astype(int).mean(-1)
+    light = np.nonzero((band > 200).any(0))[0]
+    dark = np.nonzero((band < 60).any(0))[0]
+    assert len(light) and len(dark)
+    assert dark.max() <= light.max() + 2 and dark.min() >= light.min() - 2, (light.max(), dark.max())

@@ -186,8 +186,11 @@ def contact_sheet(images: list[np.ndarray], columns: int | None = None, labels: 
             img = np.repeat(img[..., None], 3, 2)
         small = cv2.resize(img[..., :3], (tw, tile), interpolation=cv2.INTER_AREA)
         if labels:
-            # Light text with a dark outline reads on both white renders and black passes.
-            cv2.putText(small, labels[i], (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (20, 20, 20), 3, cv2.LINE_AA)
+            # Light text with a dark outline reads on both white renders and black passes. The
+            # outline is the thin text shifted by a pixel each way: thick Hershey text advances
+            # wider per glyph, so a thickness-3 copy drifts off the light one along the line.
+            for dx, dy in ((-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)):
+                cv2.putText(small, labels[i], (4 + dx, 14 + dy), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (20, 20, 20), 1, cv2.LINE_AA)
             cv2.putText(small, labels[i], (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (245, 245, 245), 1, cv2.LINE_AA)
         r, c = divmod(i, columns)
         sheet[r * tile : (r + 1) * tile, c * tw : (c + 1) * tw] = small
