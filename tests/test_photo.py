@@ -139,7 +139,7 @@ def test_bad_inputs_one_line(tmp_path, case):
     msg = str(exc.value)
     assert "\n" not in msg and str(tmp_path) in msg
     expect = {"not_image": "not an image", "too_small": "too small", "mask_size": "64x64 but the photo is 96x128",
-              "corrupt_json": "corrupt keypoint JSON", "no_person": "no person found", "folder": "is a folder"}[case]
+              "corrupt_json": "not a readable keypoint JSON", "no_person": "no person found", "folder": "is a folder"}[case]
     assert expect in msg
 
 

@@ -8,7 +8,6 @@ displacement map in that shape's own surface frames (the map is local, the offse
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -89,12 +88,9 @@ def load_pose_frames(path: str | Path, body, shape=None) -> np.ndarray:
     name of one of Anny's shipped poses (:func:`shipped_poses`). ``body`` None only checks the file."""
     poses = shipped_poses()
     path = poses.get(str(path), Path(path))
-    try:
-        d = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: pose file not found (or give a shipped pose: {', '.join(poses) or 'none found'}, or 'walk')") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{path}: not a readable pose JSON ({exc})") from None
+    from diffav.io.jsonfile import read_json
+
+    d = read_json(path, "pose", f" (or give a shipped pose: {', '.join(poses) or 'none found'}, or 'walk')")
     if isinstance(d, dict) and isinstance(d.get("bone_rotations"), dict):
         if body is None:
             return np.zeros((1, 0, 3), np.float32)

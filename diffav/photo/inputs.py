@@ -18,7 +18,6 @@ Keypoint JSON layouts read by :func:`load_keypoints`:
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 from dataclasses import dataclass, field
@@ -265,13 +264,10 @@ def load_keypoints(path: str | Path, photo: Photo) -> tuple[np.ndarray, list[str
     Raises:
         InputError: missing file, not JSON, no layout this reader knows, non-finite numbers.
     """
+    from diffav.io.jsonfile import read_json
+
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: keypoint file not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{path}: corrupt keypoint JSON ({' '.join(str(exc).split())[:100]})") from None
+    data = read_json(path, "keypoint")
     people: list[np.ndarray] = []
     if isinstance(data, dict) and isinstance(data.get("people"), list):
         for i, p in enumerate(data["people"]):

@@ -16,7 +16,6 @@ without them the keypoints belong to the orbit views that ``diffav register`` re
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -85,13 +84,10 @@ def load_keypoints(path: str | Path, view_names: list[str]):
     """
     from diffav.render.camera import Camera
 
+    from diffav.io.jsonfile import read_json
+
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: keypoint file not found") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{path}: not a readable keypoint JSON ({exc})") from None
+    data = read_json(path, "keypoint")
     views = data.get("views") if isinstance(data, dict) else None
     if not isinstance(views, list) or not views:
         raise InputError(f"{path}: needs a non-empty 'views' list of {{name, keypoints}}")

@@ -6,7 +6,6 @@ Pixel (0, 0) is the centre of the top-left pixel, as in OpenCV.
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from dataclasses import dataclass, field
@@ -118,14 +117,9 @@ class Camera:
     @staticmethod
     def load(path: str | Path) -> "Camera":
         """Read a camera JSON written by :meth:`to_dict` (OpenCV convention)."""
-        path = Path(path)
-        try:
-            d = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise InputError(f"{path}: camera file not found") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise InputError(f"{path}: not a readable camera JSON ({exc})") from None
-        return Camera.from_dict(d, str(path))
+        from diffav.io.jsonfile import read_json
+
+        return Camera.from_dict(read_json(path, "camera"), str(path))
 
 
 def intrinsics(width: int, height: int, fov_x_deg: float) -> np.ndarray:
@@ -258,15 +252,10 @@ def _safe_name(name: str) -> bool:
 def load_user_cameras(path: str | Path, width: int) -> list:
     """The cameras of a camera JSON (one camera or a list), scaled to ``width`` pixels wide with
     their aspect ratio kept (all to the first camera's size), named for their view files."""
+    from diffav.io.jsonfile import read_json
+
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: camera file not found") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a folder, not a camera JSON") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{path}: not a readable camera JSON ({exc})") from None
+    data = read_json(path, "camera")
     items = data if isinstance(data, list) else [data]
     if not items:
         raise InputError(f"{path}: the camera list is empty")
