@@ -259,6 +259,26 @@ def _decay(opt, steps: int, final: float = 0.1):
     return torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 1.0 - (1.0 - final) * min(i / max(steps - 1, 1), 1.0))
 
 
+def _optimise(opt, iters: int, step, shape: torch.Tensor, hist: dict, key: str, progress=None) -> None:
+    """``iters`` Adam steps of ``step(it) -> (loss, stats)`` under :func:`_decay`, phenotypes kept
+    in [0, 1]; ``hist[key]`` gets the surface statistics of the first and last steps."""
+    sched = _decay(opt, iters)
+    stats = {}
+    for it in range(iters):
+        opt.zero_grad()
+        loss, stats = step(it)
+        loss.backward()
+        opt.step()
+        sched.step()
+        with torch.no_grad():
+            shape.clamp_(0.0, 1.0)
+        if progress:
+            progress()
+        if it == 0:
+            hist[key] = {"start": stats}
+    hist.setdefault(key, {})["end"] = stats
+
+
 def fit_nonrigid(body, space: PoseSpace, fit: BodyFit, target: SurfaceTarget, cfg: FitConfig,
                  keypoints: KeypointTerm | None = None, progress=None) -> BodyFit:
     """Steps 2 and 3 of the module docstring: pose and shape to the surface, then free vertices."""
@@ -282,30 +302,20 @@ def fit_nonrigid(body, space: PoseSpace, fit: BodyFit, target: SurfaceTarget, cf
             {"params": [shape], "lr": 0.01},
         ]
     )
-    sched = _decay(opt, cfg.body_iters)
-    stats = {}
-    for it in range(cfg.body_iters):
+
+    def body_step(it):
         frac = it / max(cfg.body_iters - 1, 1)
         sigma = cfg.surface_sigma * (4.0 * (1 - frac) + frac)  # 4 sigma -> sigma
-        opt.zero_grad()
         out = model()
         v = out.vertices[0]
         n = vertex_normals(v.detach(), faces)
         e, stats = surface_energy(v, n, target, target.sample(cfg.samples), sigma, inside_weight=cfg.inside_weight)
-        pr = space.prior(free, shape)
-        loss = e + cfg.prior_weight * pr.total
+        loss = e + cfg.prior_weight * space.prior(free, shape).total
         if keypoints is not None:
             loss = loss + 0.05 * keypoints(out.joints[0, :17], 0.015)
-        loss.backward()
-        opt.step()
-        sched.step()
-        with torch.no_grad():
-            shape.clamp_(0.0, 1.0)
-        if progress:
-            progress()
-        if it == 0:
-            hist["body_surface"] = {"start": stats}
-    hist.setdefault("body_surface", {})["end"] = stats
+        return loss, stats
+
+    _optimise(opt, cfg.body_iters, body_step, shape, hist, "body_surface", progress)
 
     # Free vertices.
     with torch.no_grad():
@@ -322,28 +332,17 @@ def fit_nonrigid(body, space: PoseSpace, fit: BodyFit, target: SurfaceTarget, cf
             {"params": [shape], "lr": 0.003},
         ]
     )
-    sched = _decay(opt, cfg.free_iters)
-    for it in range(cfg.free_iters):
-        opt.zero_grad()
-        out = model()
-        M = out.vertices[0]
+
+    def free_step(it):
+        M = model().vertices[0]
         n = vertex_normals(A.detach(), faces)
         e, stats = surface_energy(A, n, target, target.sample(cfg.samples), cfg.surface_sigma)
         D = A - M
         couple = (w * (D**2).sum(-1)).mean() / cfg.coupling_sigma**2
         lap = (torch.sparse.mm(L, D) ** 2).sum(-1).mean() / cfg.laplacian_sigma**2
-        pr = space.prior(free, shape)
-        loss = e + 0.05 * couple + 0.05 * lap + cfg.prior_weight * pr.total
-        loss.backward()
-        opt.step()
-        sched.step()
-        with torch.no_grad():
-            shape.clamp_(0.0, 1.0)
-        if progress:
-            progress()
-        if it == 0:
-            hist["free_vertices"] = {"start": stats}
-    hist.setdefault("free_vertices", {})["end"] = stats
+        return e + 0.05 * couple + 0.05 * lap + cfg.prior_weight * space.prior(free, shape).total, stats
+
+    _optimise(opt, cfg.free_iters, free_step, shape, hist, "free_vertices", progress)
     return BodyFit(free.detach(), orient.detach(), transl.detach(), shape.detach(), A.detach(), hist)
 
 
