@@ -140,12 +140,12 @@ def load_stage_data(data: str | Path, stage: str, progress: bool = True) -> dict
     manifest = data / "manifest.jsonl" if data.is_dir() else data
     if not manifest.is_file():
         raise InputError(f"{manifest}: no dataset manifest (build one with 'diffav dataset build')")
-    ds = CompletionDataset(manifest)
     need = {
         "texture": ("partial_texture", "visibility", "gt_texture"),
         "segmentation": ("partial_segmentation", "visibility", "gt_segmentation"),
         "displacement": ("gt_segmentation", "gt_displacement"),
     }[check_stage(stage).name]
+    ds = CompletionDataset(manifest, keys=need)
     index = list(range(len(ds)))
     if stage == "displacement":
         seen, index = set(), []

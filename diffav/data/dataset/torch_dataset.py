@@ -21,17 +21,21 @@ class CompletionDataset(torch.utils.data.Dataset):
     - when the subject has them: ``gt_texture`` (3, R, R) float32, ``gt_segmentation`` (R, R)
       int64, ``gt_displacement`` (3, R, R) float32 metres (tangent, bitangent, normal).
 
-    The per-sample metadata (subject, view, camera, ...) is in :attr:`samples`.
+    The per-sample metadata (subject, view, camera, ...) is in :attr:`samples`. ``keys``, when
+    given, limits the items read to those names.
 
     Raises:
         InputError: a missing manifest, or a corrupt line (naming the file and line number);
             a missing or unreadable sample file when an item is read (naming that file).
     """
 
-    def __init__(self, manifest: str | Path, root: str | Path | None = None):
+    def __init__(self, manifest: str | Path, root: str | Path | None = None, keys=None):
         self.manifest = Path(manifest)
         self.root = Path(root) if root is not None else self.manifest.parent
         self.samples = read_lines(self.manifest)
+        # Only these items are read from disk (None: all); a stage that trains on two of the six
+        # maps need not decode the other four for every sample.
+        self.keys = set(keys) if keys is not None else None
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -39,23 +43,27 @@ class CompletionDataset(torch.utils.data.Dataset):
     def _path(self, rel: str) -> Path:
         return self.root / rel
 
+    def _wants(self, key: str) -> bool:
+        return self.keys is None or key in self.keys
+
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         from diffav.io.images import read_exr, read_image, read_label_map
 
         s = self.samples[index]
         f = s["files"]
-        visible = read_image(self._path(f["visibility"]))[..., :1] > 0.5
-        item = {
-            "partial_texture": _chw(read_image(self._path(f["partial_texture"]))[..., :3]),
-            "visibility": _chw(visible),
-            "partial_segmentation": torch.from_numpy(read_label_map(self._path(f["partial_segmentation"])).astype(np.int64)),
-        }
+        item = {}
+        if self._wants("visibility"):
+            item["visibility"] = _chw(read_image(self._path(f["visibility"]))[..., :1] > 0.5)
+        if self._wants("partial_texture"):
+            item["partial_texture"] = _chw(read_image(self._path(f["partial_texture"]))[..., :3])
+        if self._wants("partial_segmentation"):
+            item["partial_segmentation"] = torch.from_numpy(read_label_map(self._path(f["partial_segmentation"])).astype(np.int64))
         gt = s.get("gt") or {}
-        if "texture" in gt:
+        if "texture" in gt and self._wants("gt_texture"):
             item["gt_texture"] = _chw(read_image(self._path(gt["texture"]))[..., :3])
-        if "segmentation" in gt:
+        if "segmentation" in gt and self._wants("gt_segmentation"):
             item["gt_segmentation"] = torch.from_numpy(read_label_map(self._path(gt["segmentation"])).astype(np.int64))
-        if "displacement" in gt:
+        if "displacement" in gt and self._wants("gt_displacement"):
             path = self._path(gt["displacement"])
             ch = read_exr(path)
             try:
