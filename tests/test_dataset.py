@@ -258,6 +258,8 @@ def test_ground_truth_of_another_resolution_is_resampled(body, tmp_path, backend
     src = read_label_map(tmp_path / "scans" / "big_gt" / "gt_segmentation.png")
     assert (item["gt_segmentation"].numpy() == src[::2, ::2]).mean() > 0.95  # nearest, not blended
     # Reading only some items gives exactly those, equal to the full read's.
+    import torch
+
     part = CompletionDataset(out / "manifest.jsonl", keys={"gt_segmentation", "visibility"})[0]
     assert set(part) == {"gt_segmentation", "visibility"}
     assert torch.equal(part["gt_segmentation"], item["gt_segmentation"]) and torch.equal(part["visibility"], item["visibility"])
