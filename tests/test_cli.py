@@ -281,3 +281,12 @@ def test_obj_with_missing_material_or_texture_names_it(tmp_path, capsys):
     (tmp_path / "m.mtl").write_text("newmtl a\nmap_Kd gone.png\n")
     assert main(["render", str(obj), "--out", str(tmp_path / "o2"), "--res", "16", "--views", "1"]) == 2
     assert "texture 'gone.png' is missing" in capsys.readouterr().err
+
+
+def test_subcommand_help_shows_the_summary_not_the_attribute_list(capsys):
+    """``diffav demo --help`` opens with the command's summary; each field is explained once,
+    in its option, not again in a pasted "Attributes:" block."""
+    assert main(["demo", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "Photo -> avatar on a synthetic person" in out and "--seed" in out
+    assert "Attributes:" not in out

@@ -153,6 +153,12 @@ def _nested(argv: list[str]) -> int:
     return importlib.import_module(choices[rest[0]]).main(rest[1:])
 
 
+def _summary(doc: str | None) -> str:
+    """A config's docstring up to its first blank line: the options list their own fields, so
+    the "Attributes:" block would only say it all twice."""
+    return " ".join((doc or "").strip().split("\n\n")[0].split())
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``diffav`` command. Errors the user can fix print one line, exit 2."""
     setup_logging()
@@ -165,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         return importlib.import_module(MODULES[argv[0]]).main(argv[1:])
     if argv and argv[0] == "render":
         argv = ["render", *_mesh_option_to_positional(argv[1:])]
-    subcommands = [Annotated[cls, tyro.conf.subcommand(name, description=cls.__doc__)] for name, (_, cls) in COMMANDS.items()]
+    subcommands = [Annotated[cls, tyro.conf.subcommand(name, description=_summary(cls.__doc__))] for name, (_, cls) in COMMANDS.items()]
     cfg = parse(Union[tuple(subcommands)], argv, "diffav", description=DESCRIPTION)  # noqa: UP007 -- built at run time
     if isinstance(cfg, int):
         return cfg
