@@ -1,5 +1,6 @@
-"""The avatar in motion: a turntable, reposing (into a pose file, or a procedural walk) and
-reshaping (phenotype changes), each a short GIF or MP4.
+"""The avatar in motion: a turntable, reposing (into a pose file, one of Anny's shipped poses, or
+Anny's shipped walk cycle through :mod:`diffav.photo.walkcycle`) and reshaping (phenotype
+changes), each a short GIF or MP4.
 
 Reposing and reshaping go through the body model: the avatar's clothing offsets live in the rest
 pose, so ``body(pose, shape, offsets)`` carries them along like skin. A new shape re-decodes the
@@ -47,16 +48,12 @@ def parse_reshape(spec: str) -> dict[str, float]:
 
 def shipped_poses() -> dict[str, Path]:
     """Anny's shipped MPFB2 poses by name (``t-pose``, ...), from its ``default_fk`` rig."""
-    try:
-        import importlib.util
+    from diffav.photo.walkcycle import anny_mpfb_dir
 
-        spec = importlib.util.find_spec("anny")
-    except (ImportError, ValueError):
+    data = anny_mpfb_dir()
+    if data is None:
         return {}
-    if spec is None or not spec.origin:
-        return {}
-    folder = Path(spec.origin).parent / "data" / "mpfb2" / "poses" / "default_fk"
-    return {p.stem: p for p in sorted(folder.glob("*.json"))}
+    return {p.stem: p for p in sorted((data / "poses" / "default_fk").glob("*.json"))}
 
 
 def mpfb_pose(body, bone_rotations: dict, shape=None) -> np.ndarray:
@@ -223,7 +220,13 @@ def animations(out: Path, body, avatar, cfg) -> dict[str, Path]:
         paths["turntable"] = write_animation(out / f"turntable{ext}", turntable(avatar, cfg.views, cfg.turntable_res, cfg.spp), fps=12)
     if cfg.repose:
         if cfg.repose == "walk":
-            poses = walk_cycle(body, avatar.pose)
+            from diffav.photo.walkcycle import shipped_walk_cycles, walk_poses
+
+            # Anny's own MPFB2 walk cycle when it ships one; the procedural walk otherwise.
+            if shipped_walk_cycles():
+                poses = walk_poses(body, avatar.pose, REPOSE_FRAMES, shape=avatar.shape)
+            else:
+                poses = walk_cycle(body, avatar.pose)
         else:
             target = load_pose_frames(cfg.repose, body, avatar.shape)
             if len(target) == 1:

@@ -61,7 +61,8 @@ class PhotoAvatarConfig:
         spp: path-tracing samples per pixel of the re-render and the animations.
         repose: animate the avatar into a pose: a pose file (a fit.json, JSON with 'pose' or
             'frames', or an MPFB2 pose), one of Anny's shipped poses by name ('t-pose'), or 'walk'
-            (a procedural walk cycle); None: no reposing animation.
+            (Anny's shipped MPFB2 walk cycle, in place; a procedural walk if anny ships none); None:
+            no reposing animation.
         reshape: phenotype changes to animate, e.g. 'weight=0.9,height=0.3'; None: none.
         animation: animation format: gif or mp4 (mp4 needs diffav[video]).
         progress: show a progress bar.
