@@ -278,7 +278,7 @@ def test_killed_build_resumes_to_the_same_manifest(scans, reference, tmp_path):
     proc = subprocess.Popen(args, cwd=Path(__file__).parents[1], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 300  # generous: CI machines can be slow
     try:
-        while not list((out / "samples").glob("*.jsonl")):
+        while not list((out / "samples").glob("[!.]*.jsonl")):  # not the temporary file being written
             assert proc.poll() is None, proc.communicate()[1].decode()[-2000:]
             assert time.monotonic() < deadline, "no subject finished within 300 s"
             time.sleep(0.01)
@@ -286,13 +286,28 @@ def test_killed_build_resumes_to_the_same_manifest(scans, reference, tmp_path):
     finally:
         proc.kill()
         proc.communicate()
-    done = sorted(p.stem for p in (out / "samples").glob("*.jsonl"))
+    done = sorted(p.stem for p in (out / "samples").glob("[!.]*.jsonl"))
     assert done == ["a_smooth"], f"the kill came too late to test a resume: {done}"
     assert not (out / "manifest.jsonl").exists()
     s = run_dataset_build(cfg(scans, out))
     assert (s["subjects"]["skipped"], s["subjects"]["done"]) == (1, 1)
     assert (out / "manifest.jsonl").read_bytes() == (ref / "manifest.jsonl").read_bytes()
     assert file_hashes(out) == file_hashes(ref), "stale or half-written files survived the kill"
+
+
+def test_rebuild_removes_a_killed_write_s_temporary_file(scans, tmp_path):
+    """A samples file whose write was killed leaves ``.<subject>.<random>.tmp.jsonl``; building
+    that subject again removes it (and leaves other subjects' files alone)."""
+    src = subset(scans, tmp_path / "scans", "a_smooth")
+    out = tmp_path / "out"
+    (out / "samples").mkdir(parents=True)
+    stale = out / "samples" / ".a_smooth.k3x9q.tmp.jsonl"
+    other = out / "samples" / ".b_other.k3x9q.tmp.jsonl"
+    stale.write_text('{"half": ')
+    other.write_text('{"half": ')
+    run_dataset_build(cfg(src, out, frontal=1, orbit=0, seg_views=0))
+    assert not stale.exists() and other.exists()
+    assert (out / "samples" / "a_smooth.jsonl").is_file()
 
 
 def test_resume_redoes_a_subject_whose_scan_changed(scans, reference, tmp_path):

@@ -19,20 +19,10 @@ FORWARD = np.array([0.0, -1.0, 0.0])  # Anny's internal front (diffav's +Z)
 def anny_bone_heads(body, poses: np.ndarray, shape=None) -> np.ndarray:
     """(N, J, 3) bone heads from Anny's forward kinematics, the deltas built as AnnyBody.forward
     builds them (root delta zeroed), in Anny's internal axes."""
-    import roma
-
-    m = body._anny
     phen = torch.as_tensor(shape if shape is not None else body.default_shape(1)[0], dtype=body.dtype).reshape(1, -1)
+    p = torch.as_tensor(poses, dtype=body.dtype)
     with torch.no_grad():
-        coeffs = m._get_phenotype_blendshape_coefficients(
-            phen, torch.zeros(1, len(m.local_change_labels), dtype=body.dtype), torch.zeros(1, len(m.facial_action_labels), dtype=body.dtype))
-        rest = m.get_rest_model(coeffs)["rest_bone_poses"]
-        p = torch.as_tensor(poses, dtype=body.dtype)
-        rot = roma.rotvec_to_rotmat(torch.cat([torch.zeros_like(p[:, :1]), p[:, 1:]], 1))
-        delta = torch.eye(4, dtype=body.dtype).repeat(len(p), body.num_joints, 1, 1)
-        delta[..., :3, :3] = rot
-        _, posed = m.get_bone_transforms(delta, rest.expand(len(p), -1, 4, 4))
-    return posed[..., :3, 3].double().numpy()
+        return body.bone_heads(p, phen.expand(len(p), -1)).double().numpy()
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,13 @@ from pathlib import Path
 
 import torch
 
-from diffav.body.base import COCO17_NAMES, PART_NAMES, BodyModel, BodyOutput, batch_size_of
+from diffav.body.base import (
+    COCO17_NAMES,
+    PART_NAMES,
+    BodyModel,
+    BodyOutput,
+    batch_size_of,
+)
 
 log = logging.getLogger(__name__)
 
@@ -132,6 +138,36 @@ class AnnyBody(BodyModel):
         """(B, J, 3) zeros: Anny's rest pose (arms down at about 45 degrees)."""
         return torch.zeros(batch_size, self.num_joints, 3, dtype=self.dtype, device=self.uv.device)
 
+    def rest_model(self, shape: torch.Tensor) -> dict:
+        """Anny's rest model of phenotypes (B, 6): ``rest_vertices`` (B, V, 3) and
+        ``rest_bone_poses`` (B, J, 4, 4), in Anny's own axes (Z up)."""
+        m = self._anny
+        B = shape.shape[0]
+        coeffs = m._get_phenotype_blendshape_coefficients(
+            shape,
+            torch.zeros(B, len(m.local_change_labels), dtype=self.dtype, device=shape.device),
+            torch.zeros(B, len(m.facial_action_labels), dtype=self.dtype, device=shape.device),
+        )
+        return m.get_rest_model(coeffs)
+
+    def _deltas(self, pose: torch.Tensor) -> torch.Tensor:
+        """(B, J, 4, 4) Anny's local-ref deltas of a pose (B, J, 3): rotations, no translation.
+        The root stays at rest inside Anny; :meth:`forward` applies the global orientation in the
+        world frame, so that pose[:, 0] means the same for every backend."""
+        import roma
+
+        rot = roma.rotvec_to_rotmat(torch.cat([torch.zeros_like(pose[:, :1]), pose[:, 1:]], dim=1))
+        delta = torch.eye(4, dtype=self.dtype, device=pose.device).repeat(pose.shape[0], self.num_joints, 1, 1)
+        delta[..., :3, :3] = rot
+        return delta
+
+    def bone_heads(self, pose: torch.Tensor, shape: torch.Tensor) -> torch.Tensor:
+        """(B, J, 3) bone heads of pose (B, J, 3) on phenotypes (B, 6) by Anny's own forward
+        kinematics, in Anny's axes, the root at rest (pose[:, 0] is ignored, as inside forward)."""
+        rest = self.rest_model(shape)
+        _, posed = self._anny.get_bone_transforms(self._deltas(pose), rest["rest_bone_poses"].expand(pose.shape[0], -1, 4, 4))
+        return posed[..., :3, 3]
+
     def forward(self, pose=None, shape=None, offsets=None, transl=None) -> BodyOutput:
         """See :meth:`BodyModel.forward`. pose: (B, 104, 3), shape: (B, 6) phenotypes in [0, 1]."""
         import roma
@@ -149,19 +185,8 @@ class AnnyBody(BodyModel):
         if offsets is not None and offsets.shape[1:] != (self.num_vertices, 3):
             raise ValueError(f"offsets must be (B, {self.num_vertices}, 3), got {tuple(offsets.shape)}")
         C = self.anny_to_world
-        phen = shape.expand(B, -1)
-        coeffs = m._get_phenotype_blendshape_coefficients(
-            phen,
-            torch.zeros(B, len(m.local_change_labels), dtype=self.dtype, device=phen.device),
-            torch.zeros(B, len(m.facial_action_labels), dtype=self.dtype, device=phen.device),
-        )
-        rest = m.get_rest_model(coeffs)
-        # The root stays at rest inside Anny; the global orientation is applied below, in the
-        # world frame, so that pose[:, 0] means the same for every backend.
-        rot = roma.rotvec_to_rotmat(torch.cat([torch.zeros_like(pose[:, :1]), pose[:, 1:]], dim=1))
-        delta = torch.eye(4, dtype=self.dtype, device=phen.device).repeat(B, self.num_joints, 1, 1)
-        delta[..., :3, :3] = rot  # (B, J, 4, 4) local rotations, no translation
-        bone_transforms, _ = m.get_bone_transforms(delta, rest["rest_bone_poses"].expand(B, -1, 4, 4))
+        rest = self.rest_model(shape.expand(B, -1))
+        bone_transforms, _ = m.get_bone_transforms(self._deltas(pose.expand(B, -1, -1)), rest["rest_bone_poses"].expand(B, -1, 4, 4))
         rest_v = rest["rest_vertices"].expand(B, -1, -1)
         if offsets is not None:
             clothed_rest = rest_v + offsets @ C  # world -> Anny axes is C^T; row vectors: D @ C

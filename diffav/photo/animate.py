@@ -62,12 +62,9 @@ def mpfb_pose(body, bone_rotations: dict, shape=None) -> np.ndarray:
     bone's rest orientation for ``shape``."""
     import roma
 
-    m = body._anny
     phen = torch.as_tensor(shape if shape is not None else body.default_shape(1)[0], dtype=body.dtype).reshape(1, -1)
     with torch.no_grad():
-        coeffs = m._get_phenotype_blendshape_coefficients(
-            phen, torch.zeros(1, len(m.local_change_labels), dtype=body.dtype), torch.zeros(1, len(m.facial_action_labels), dtype=body.dtype))
-        bones = m.get_rest_model(coeffs)["rest_bone_poses"][0, :, :3, :3].double()
+        bones = body.rest_model(phen)["rest_bone_poses"][0, :, :3, :3].double()
     index = {n: i for i, n in enumerate(body.bone_names)}
     pose = np.zeros((body.num_joints, 3), np.float32)
     for name, euler in bone_rotations.items():

@@ -293,19 +293,15 @@ class _Skeleton:
     def __init__(self, body, shape=None):
         import torch
 
-        m = body._anny
         phen = torch.as_tensor(shape if shape is not None else body.default_shape(1)[0], dtype=body.dtype).reshape(1, -1)
         with torch.no_grad():
-            coeffs = m._get_phenotype_blendshape_coefficients(
-                phen, torch.zeros(1, len(m.local_change_labels), dtype=body.dtype), torch.zeros(1, len(m.facial_action_labels), dtype=body.dtype))
-            rest = m.get_rest_model(coeffs)["rest_bone_poses"]
-            eye = torch.eye(4, dtype=body.dtype).repeat(1, body.num_joints, 1, 1)
-            _, posed = m.get_bone_transforms(eye, rest)
+            rest = body.rest_model(phen)["rest_bone_poses"]
+            heads = body.bone_heads(torch.zeros(1, body.num_joints, 3, dtype=body.dtype), phen)
         self.R = rest[0, :, :3, :3].double().cpu().numpy()
-        self.z = posed[0, :, :3, 3].double().cpu().numpy()
+        self.z = heads[0].double().cpu().numpy()
         self.names = tuple(body.bone_names)
         self.index = {n: i for i, n in enumerate(self.names)}
-        self.parent = [int(p) for p in m.bone_parents]
+        self.parent = [int(p) for p in body._anny.bone_parents]
         order, seen = [], set()
         for i in range(len(self.names)):
             chain = []

@@ -139,7 +139,12 @@ def _build_subject(task: SubjectTask, body_uv: BodyUV, t0: float) -> SubjectResu
     subj_dir = out / "subjects" / subject
     # Whatever is there is from an unfinished or outdated build: start clean, so no stale file
     # (or temporary file of a killed run) survives into the new one.
-    samples_path(out, subject).unlink(missing_ok=True)
+    done_file = samples_path(out, subject)
+    done_file.unlink(missing_ok=True)
+    # A run killed while writing that file leaves its temporary twin (diffav.io.atomic names it
+    # ".<subject>.<random>.tmp.jsonl"); only this subject's, since other shards may be writing.
+    for tmp in done_file.parent.glob(f".{subject}.*.tmp{done_file.suffix}"):
+        tmp.unlink(missing_ok=True)
     if subj_dir.exists():
         shutil.rmtree(subj_dir)
     scan = inputs.load_scan(folder)
