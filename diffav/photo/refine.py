@@ -101,7 +101,7 @@ def silhouette_setup(avatar, mask: np.ndarray, camera, res: int, pad: float, spp
     H, W = mask.shape
     s = min(1.0, res / max(H, W))
     sw, sh = max(8, round(W * s)), max(8, round(H * s))
-    cam = camera.resized(sw, sh) if (sw, sh) != (W, H) else camera
+    cam = camera.resized(sw, sh)  # a copy even at the same size: K is adjusted below
     cam.K[1, 1] = cam.K[0, 0]
     m = cv2.resize(mask.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA) if s < 1 else mask.astype(np.float32)
     x0, y0, x1, y1 = person_window(m > 0.5, pad=max(8, round(pad * max(sw, sh))))
