@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from diffav.io.atomic import json_safe, write_json
+from diffav.io.atomic import json_safe, remove_temporaries, write_json
 
 
 def test_json_safe_and_write_json(tmp_path):
@@ -17,3 +17,14 @@ def test_json_safe_and_write_json(tmp_path):
     out = write_json(tmp_path / "r.json", safe)
     assert json.loads(out.read_text()) == safe
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.json"]  # no temporary file left
+
+
+def test_remove_temporaries(tmp_path):
+    """Only atomic_path's temporaries go, and only the given target's when a stem is given."""
+    for name in (".a.x1.tmp.png", ".a.x2.tmp.json", ".ab.x3.tmp.png", ".b.x4.tmp.exr", "a.png", ".hidden", "c.tmp"):
+        (tmp_path / name).write_text("x")
+    assert remove_temporaries(tmp_path, "a.") == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".ab.x3.tmp.png", ".b.x4.tmp.exr", ".hidden", "a.png", "c.tmp"]
+    assert remove_temporaries(tmp_path) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".hidden", "a.png", "c.tmp"]
+    assert remove_temporaries(tmp_path / "missing") == 0

@@ -304,7 +304,11 @@ def test_resume_renders_only_missing_views(red_cube, tmp_path):
     before = read_exr(out / "views" / "view_001.exr")
     for f in [*(out / "views").glob("view_001*"), out / "cameras" / "view_001.json"]:
         f.unlink()
+    # What a run killed mid-write leaves: the rerun removes it.
+    (out / "views" / ".view_001.k3x9.tmp.exr").write_bytes(b"half")
+    (out / "cameras" / ".view_001.k3x9.tmp.json").write_text("{")
     s = run_render(cfg)
+    assert not list(out.rglob("*.tmp*"))
     assert (s["rendered"], s["skipped"]) == (1, 2)
     assert (out / "views" / "view_001.exr").is_file() and (out / "cameras" / "view_001.json").is_file()
     assert (out / "views" / "view_001_uv.png").is_file() and (out / "views" / "view_001_mask.png").is_file()

@@ -102,6 +102,17 @@ def test_resume_generates_only_missing(runs):
         assert os.stat(runs["a"] / "subject_00000" / f).st_mtime_ns == t, f"{f} was rewritten"
 
 
+def test_regenerating_a_subject_removes_a_killed_write(tmp_path):
+    """A subject folder holding a killed run's temporary file (no params.json: not done) is
+    generated again, and the temporary file goes."""
+    folder = tmp_path / "c" / "subject_00000"
+    folder.mkdir(parents=True)
+    (folder / ".scan.k3x9.tmp.obj").write_text("v 0 0")
+    r = _run(tmp_path / "c", 1)
+    assert r["generated"] == 1
+    assert (folder / "params.json").is_file() and not list(folder.glob(".*tmp*"))
+
+
 def test_a_failing_subject_is_reported_and_the_run_goes_on(runs, monkeypatch, capsys):
     import diffav.data.synth.generate as gen
 

@@ -75,6 +75,21 @@ def atomic_path(target: str | Path):
         raise
 
 
+def remove_temporaries(folder: str | Path, stem: str = "") -> int:
+    """Delete the temporary files :func:`atomic_path` leaves in ``folder`` when a process is
+    killed mid-write (``.<stem>.<random>.tmp<suffix>``), those of targets named ``stem...`` or
+    all of them. Call it only where no other process is writing into ``folder``. Returns how
+    many went."""
+    n = 0
+    folder = Path(folder)
+    if folder.is_dir():
+        for p in folder.glob(f".{stem}*.tmp*"):
+            if p.is_file() and ".tmp" in p.name:
+                p.unlink(missing_ok=True)
+                n += 1
+    return n
+
+
 def write_bytes(target: str | Path, data: bytes) -> Path:
     with atomic_path(target) as tmp:
         tmp.write_bytes(data)

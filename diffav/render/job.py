@@ -17,7 +17,7 @@ from typing import Literal
 import numpy as np
 
 from diffav.errors import InputError
-from diffav.io.atomic import check_writable_dir, ensure_writable_dir, write_json
+from diffav.io.atomic import check_writable_dir, ensure_writable_dir, remove_temporaries, write_json
 from diffav.io.images import write_png
 
 log = logging.getLogger(__name__)
@@ -249,6 +249,8 @@ def run_render(cfg: RenderJobConfig) -> dict:
 
     rs = RenderScene(meshes, cams[0], preset, RenderSettings(spp=cfg.spp))
     out_dir = ensure_writable_dir(cfg.out)
+    for sub in (out_dir, out_dir / "views", out_dir / "cameras"):
+        remove_temporaries(sub)  # a killed run's half-written files; their views are redone or kept
     t_setup = time.perf_counter() - t_start
     want_rgb = "rgb" in passes or "alpha" in passes
     want_surf = any(p in passes for p in SURFACE_PASSES)

@@ -125,7 +125,7 @@ def build_subject(task: SubjectTask, body_uv: BodyUV) -> SubjectResult:
 
 
 def _build_subject(task: SubjectTask, body_uv: BodyUV, t0: float) -> SubjectResult:
-    from diffav.io.atomic import write_json
+    from diffav.io.atomic import remove_temporaries, write_json
     from diffav.io.mesh import bounds
     from diffav.render.scene import RenderScene, RenderSettings, load_preset
 
@@ -143,8 +143,7 @@ def _build_subject(task: SubjectTask, body_uv: BodyUV, t0: float) -> SubjectResu
     done_file.unlink(missing_ok=True)
     # A run killed while writing that file leaves its temporary twin (diffav.io.atomic names it
     # ".<subject>.<random>.tmp.jsonl"); only this subject's, since other shards may be writing.
-    for tmp in done_file.parent.glob(f".{subject}.*.tmp{done_file.suffix}"):
-        tmp.unlink(missing_ok=True)
+    remove_temporaries(done_file.parent, f"{subject}.")
     if subj_dir.exists():
         shutil.rmtree(subj_dir)
     scan = inputs.load_scan(folder)

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from diffav.data.textures import GARMENT_LABELS
-from diffav.io.atomic import write_bytes, write_json
+from diffav.io.atomic import remove_temporaries, write_bytes, write_json
 from diffav.io.images import write_exr, write_png
 
 FILES = (
@@ -96,6 +96,7 @@ def write_subject(folder: str | Path, subj, preset: str, uv_res: int, texture_re
     # A rerun over an older, different subject: drop its completion marker first, so a crash
     # halfway leaves a folder that reads as incomplete.
     (folder / "params.json").unlink(missing_ok=True)
+    remove_temporaries(folder)  # of a run killed while writing this subject (the folder is its own)
     s = subj.scan
     write_bytes(folder / "scan.obj", obj_text(s.vertices, s.uv, s.faces, s.uv_faces))
     write_bytes(folder / "scan.mtl", mtl_text())
