@@ -179,7 +179,6 @@ def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
     """Phase 2: a per-vertex offset along the rest normals, on top of phase 1's clothing, moved
     by the differentiable silhouette at (up to) the photo's own resolution. Returns (vertices
     (V, 3), offsets (V, 3), rest vertices, info)."""
-
     from diffav.photo.prior import PoseSpace
     from diffav.registration.surface import uniform_laplacian
 
