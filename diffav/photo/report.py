@@ -2,7 +2,8 @@
 
 report.png, first row: the photo with its keypoints (input, red) and the fitted body's (green)
 and the mask outline; the re-render from the photo's camera; its error heatmap (and the same
-after ``--refine``). Second row: the partial texture, the completed texture and segmentation,
+after ``--refine``). Second row: the partial texture, the avatar's texture (completion plus the
+photo's colours, refined with ``--refine``), the completed segmentation,
 and the avatar from three novel cameras (side, back, other side).
 """
 
@@ -58,7 +59,6 @@ def novel_views(avatar, res: int, spp: int) -> list[tuple[str, np.ndarray]]:
 
 
 def report_sheet(photo, evidence, fit, partial, completion, rerender, refined, avatar, palette, res: int, spp: int) -> np.ndarray:
-    from diffav.completion.model import numpy_hwc
     from diffav.io.images import to_uint8
     from diffav.render.outputs import contact_sheet
 
@@ -74,8 +74,10 @@ def report_sheet(photo, evidence, fit, partial, completion, rerender, refined, a
         images += [to_uint8(refined.rerender["image"]), refined.rerender["heatmap"]]
         labels += [f"refined {db(r['psnr'])}", f"error, SSIM {r['ssim']:.3f}"]
     seg = (np.asarray(palette)[completion.segmentation.cpu().numpy()] * 255 + 0.5).astype(np.uint8)
-    row2 = [to_uint8(partial.texture), to_uint8(numpy_hwc(completion.texture)), seg]
-    labels2 = [f"partial texture {partial.coverage:.0%}", "texture", "segmentation"]
+    # The avatar's own texture (what avatar.png holds): the completion, with the photo's colours
+    # at the export resolution on the texels it sees, refined when --refine ran.
+    row2 = [to_uint8(partial.texture), to_uint8(avatar.texture), seg]
+    labels2 = [f"partial texture {partial.coverage:.0%}", "avatar texture" + (" (refined)" if refined is not None else ""), "segmentation"]
     for name, img in novel_views(avatar, res, spp):
         row2.append(img)
         labels2.append(f"avatar {name}")
