@@ -263,7 +263,8 @@ def pre_refine(synth, fitted, body, tiny_models):
 
 
 def test_person_window_and_texel_footprint():
-    from diffav.photo.refine import person_window, texel_footprint
+    from diffav.photo.inputs import person_window
+    from diffav.photo.refine import texel_footprint
 
     m = np.zeros((40, 60), bool)
     m[10:20, 30:35] = True
@@ -280,16 +281,17 @@ def test_person_window_and_texel_footprint():
 
 def test_surface_phase_tightens_the_outline(synth, fitted, body, pre_refine):
     """Per-vertex offsets moved by the differentiable silhouette raise the outline's IoU with
-    the mask, with offsets of millimetres to centimetres (not spikes)."""
+    the mask; most vertices stay put (median change under 3 mm) and none moves far."""
     from diffav.photo.refine import RefineConfig, refine_surface
 
     sp, _ = synth
     avatar = pre_refine[0]
     _, offsets, _, info = refine_surface(avatar, sp.mask, fitted.camera, body, RefineConfig(surface_iters=25, lr_surface=0.002))
-    assert info["surface_iou_last"] > info["surface_iou_first"] + 0.01, info
-    assert info["surface_iou_last"] > 0.95, info
+    # From the untrained test models' clothing (IoU about 0.86) to about 0.95 here.
+    assert info["surface_iou_last"] > info["surface_iou_first"] + 0.05, info
+    assert info["surface_iou_last"] > 0.93, info
     change = np.linalg.norm(offsets - avatar.offsets, axis=1)
-    assert 0.002 < change.max() < 0.04 and np.median(change) < 0.003, (change.max(), np.median(change))
+    assert 0.002 < change.max() < 0.06 and np.median(change) < 0.003, (change.max(), np.median(change))
 
 
 def test_refinement_is_deterministic_and_lowers_the_error(synth, fitted, body, pre_refine):

@@ -253,6 +253,16 @@ def keypoint_box(kp: np.ndarray, min_conf: float = 0.1) -> np.ndarray | None:
     return np.concatenate([p.min(0), p.max(0)])
 
 
+def person_window(mask: np.ndarray, pad: int) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1): the mask's bounding box grown by ``pad`` pixels, inside the image (the
+    whole image when the mask is empty)."""
+    ys, xs = np.nonzero(mask)
+    H, W = mask.shape
+    if len(xs) == 0:
+        return 0, 0, W, H
+    return max(0, int(xs.min()) - pad), max(0, int(ys.min()) - pad), min(W, int(xs.max()) + 1 + pad), min(H, int(ys.max()) + 1 + pad)
+
+
 def _box_text(b) -> str:
     return "[" + ", ".join(f"{v:.0f}" for v in b) + "]"
 

@@ -21,7 +21,7 @@ Three phases, each where its gradient is clean:
    are part of the solve: their colour is S x texture plus the uncovered fraction of the photo's
    backdrop (:func:`~diffav.photo.flat.background_plate`), as the check composites them.
 
-The renders cover only the person's window of the photo (:func:`person_window`), and the
+The renders cover only the person's window of the photo (:func:`~diffav.photo.inputs.person_window`), and the
 backward passes run on one Dr.Jit thread, so the same input gives the same avatar.
 """
 
@@ -78,16 +78,6 @@ class Refined:
     info: dict
 
 
-def person_window(mask: np.ndarray, pad: int) -> tuple[int, int, int, int]:
-    """(x0, y0, x1, y1): the mask's bounding box grown by ``pad`` pixels, inside the image (the
-    whole image when the mask is empty)."""
-    ys, xs = np.nonzero(mask)
-    H, W = mask.shape
-    if len(xs) == 0:
-        return 0, 0, W, H
-    return max(0, int(xs.min()) - pad), max(0, int(ys.min()) - pad), min(W, int(xs.max()) + 1 + pad), min(H, int(ys.max()) + 1 + pad)
-
-
 def silhouette_setup(avatar, mask: np.ndarray, camera, res: int, pad: float, spp: int):
     """The silhouette renderer of both geometry phases: the view scaled to a long side of at
     most ``res`` and cropped to the person's window (grown by ``pad`` of that side), since the
@@ -96,6 +86,7 @@ def silhouette_setup(avatar, mask: np.ndarray, camera, res: int, pad: float, spp
     import cv2
 
     from diffav.avatar.assemble import avatar_render_mesh
+    from diffav.photo.inputs import person_window
     from diffav.render.bridge import DiffRenderConfig, DiffRenderer
 
     H, W = mask.shape
@@ -247,6 +238,8 @@ def refine_texture(avatar, photo_srgb: np.ndarray, mask: np.ndarray, camera, vis
     from diffav.io.images import linear_to_srgb, srgb_to_linear
     from diffav.photo.flat import FlatView, background_plate
     from diffav.render.passes import render_rgb, render_surface
+
+    from diffav.photo.inputs import person_window
 
     k = max(1, int(cfg.texture_supersample))
     x0, y0, x1, y1 = person_window(mask, pad=2)
