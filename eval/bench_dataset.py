@@ -25,7 +25,6 @@ Blender comes from Debian (``apt-get install -y --no-install-recommends blender`
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import math
 import shutil
@@ -45,7 +44,7 @@ REF_SPP = 1024
 BOUNCES = 4  # Cycles max_bounces; Mitsuba's max_depth counts path vertices: bounces + 2
 
 
-from bench_render import machine, timed  # noqa: E402  (eval/ scripts share these)
+from bench_render import append_section, machine, section_text, timed  # noqa: E402  (eval/ scripts share these)
 
 
 def rmse(a, b) -> float:
@@ -289,19 +288,9 @@ def main():
         bench_renderers(dataset, work, args.quick, not args.no_blender, row, notes)
     finally:
         if rows:
-            stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
-            out = Path(args.out)
-            head = "# diffav benchmarks\n\nRows are appended by the scripts in `eval/`. Each section is one run on one machine; compare numbers only within a section.\n"
-            text = out.read_text() if out.exists() else head
             extra = f"; {', '.join(notes)} (Cycles, CPU device)" if notes else ""
-            title = f"bench_dataset.py{' --quick' if args.quick else ''}, {stamp}"
-            sec = [f"\n## {title}\n", f"Machine: {machine()}; Mitsuba {backend.variant}{extra}.\n",
-                   "| benchmark | configuration | result | target | met |", "|---|---|---|---|---|"]
-            sec += [f"| {b} | {c} | {v} | {t} | {o} |" for b, c, v, t, o in rows]
-            from diffav.io.atomic import write_bytes
-
-            write_bytes(out, (text + "\n".join(sec) + "\n").encode())
-            print(f"wrote {out}")
+            append_section(args.out, section_text(f"bench_dataset.py{' --quick' if args.quick else ''}",
+                                                  [f"Machine: {machine()}; Mitsuba {backend.variant}{extra}."], rows))
         if tmp is not None:
             tmp.cleanup()
 

@@ -11,7 +11,6 @@ after a warm-up, with 1 and with all torch threads), the "inference < 0.5 s per 
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import statistics
 import subprocess
@@ -22,7 +21,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "eval"))
-from bench_render import machine
+from bench_render import append_section, machine, section_text
 
 DEMO_TARGET_S = 120.0
 INFER_TARGET_S = 0.5
@@ -92,12 +91,9 @@ def main(argv=None) -> int:
         rows.append(("novel view vs ground truth", f"camera {v['camera']}", f"PSNR {v['psnr']:.2f} dB, SSIM {v['ssim']:.3f}", "", ""))
     uv = m["uv"]
     rows.append(("demo UV maps vs ground truth", "this subject", f"texture PSNR {uv['texture_psnr']:.2f} dB, segmentation accuracy {uv['segmentation_accuracy']:.3f}, displacement MAE {uv['displacement_mae_mm']:.2f} mm", "", ""))
-    stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
-    md = [f"\n## bench_demo.py, {stamp}\n", f"Machine: {machine()}; Mitsuba llvm_ad_rgb.\n", "| benchmark | configuration | result | target | met |", "|---|---|---|---|---|"]
-    md += [f"| {' | '.join(r)} |" for r in rows]
-    with open(a.benchmarks, "a") as f:
-        f.write("\n".join(md) + "\n")
-    print("\n".join(md))
+    text = section_text("bench_demo.py", [f"Machine: {machine()}; Mitsuba llvm_ad_rgb."], rows)
+    print(text)
+    append_section(a.benchmarks, text)
     return 0
 
 

@@ -16,7 +16,6 @@ installed, else with the keypoints kept in tests/test_photo.py.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import math
 import sys
@@ -29,7 +28,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "eval"))
-from bench_render import machine  # eval/ scripts share it
+from bench_render import append_section, machine, section_text  # eval/ scripts share it
 
 
 def truth_errors(body, sp, fit_json: dict) -> dict:
@@ -222,17 +221,9 @@ def main():
         print(f"ryota report: {tmp / 'ryota' / 'report.png'}")
 
     models_note = "shipped completion models" if (models / "texture.safetensors").is_file() else "NO shipped models"
-    stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
-    out = Path(args.out)
-    text = out.read_text() if out.exists() else "# diffav benchmarks\n"
     note = f" {args.note}" if args.note else ""
-    sec = [f"\n## bench_photo.py, {stamp}\n", f"Machine: {machine()}; torch threads {torch.get_num_threads()}; {models_note}.{note}\n",
-           "| benchmark | configuration | result | target | met |", "|---|---|---|---|---|"]
-    sec += [f"| {b} | {c} | {v} | {t} | {o} |" for b, c, v, t, o in rows]
-    from diffav.io.atomic import write_bytes
-
-    write_bytes(out, (text.rstrip("\n") + "\n" + "\n".join(sec) + "\n").encode())
-    print(f"wrote {out}; outputs in {tmp}")
+    append_section(args.out, section_text("bench_photo.py", [f"Machine: {machine()}; torch threads {torch.get_num_threads()}; {models_note}.{note}"], rows))
+    print(f"outputs in {tmp}")
 
 
 if __name__ == "__main__":

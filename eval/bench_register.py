@@ -18,7 +18,6 @@ baked gt_texture against the true one; mIoU of the graph-cut segmentation agains
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
 import statistics
@@ -31,7 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "eval"))
 
-from bench_render import machine
+from bench_render import append_section, machine, section_text
 
 TARGETS = {"total": ("< 180 s", lambda v: v < 180), "s2r": ("< 5 mm", lambda v: v < 5), "v2v": ("< 10 mm", lambda v: v < 10)}
 
@@ -152,19 +151,9 @@ def main(argv=None) -> int:
             row("graph-cut segmentation mIoU vs truth", conf, f"{mean([g['segmentation_miou'] for g in gts]):.4f}")
     finally:
         if rows and not args.no_write:
-            stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
-            out = Path(args.out)
-            head = "# diffav benchmarks\n\nRows are appended by the scripts in `eval/`. Each section is one run on one machine; compare numbers only within a section.\n"
-            text = out.read_text() if out.exists() else head
-            title = f"bench_register.py{' --quick' if args.quick else ''}, {stamp}"
-            load = f"load average {load_start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end (other jobs shared the cores)"
-            sec = [f"\n## {title}\n", f"Machine: {machine()}; Mitsuba {backend.variant}; torch threads {args.threads}; {load}.\n",
-                   "| benchmark | configuration | result | target | met |", "|---|---|---|---|---|"]
-            sec += [f"| {b} | {c} | {v} | {t} | {o} |" for b, c, v, t, o in rows]
-            from diffav.io.atomic import write_bytes
-
-            write_bytes(out, (text + "\n".join(sec) + "\n").encode())
-            print(f"wrote {out}")
+            load = f"load average {load_start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"
+            append_section(args.out, section_text(f"bench_register.py{' --quick' if args.quick else ''}",
+                                                  [f"Machine: {machine()}; Mitsuba {backend.variant}; torch threads {args.threads}; {load}."], rows))
         if tmp is not None:
             tmp.cleanup()
     return 0

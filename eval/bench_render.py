@@ -37,6 +37,30 @@ def machine() -> str:
     return f"{os.cpu_count()} cores, {cpu}, {platform.system()}"
 
 
+HEAD = "# diffav benchmarks\n\nRows are appended by the scripts in `eval/`. Each section is one run on one machine; compare numbers only within a section.\n"
+
+
+def section_text(title: str, notes: list[str], rows) -> str:
+    """A BENCHMARKS.md section: ``## title (date)``, one paragraph per note (the machine line
+    first), and the table of (benchmark, configuration, result, target, met) rows."""
+    stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
+    md = [f"\n## {title}, {stamp}\n", *(f"{n}\n" for n in notes), "| benchmark | configuration | result | target | met |", "|---|---|---|---|---|"]
+    md += [f"| {' | '.join(str(x) for x in r)} |" for r in rows]
+    return "\n".join(md) + "\n"
+
+
+def append_section(path: str | Path, text: str) -> Path:
+    """Append a :func:`section_text` to ``path`` (created with :data:`HEAD`), atomically."""
+    sys.path.insert(0, str(ROOT))
+    from diffav.io.atomic import write_bytes
+
+    path = Path(path)
+    old = path.read_text() if path.exists() else HEAD
+    write_bytes(path, (old.rstrip("\n") + "\n" + text).encode())
+    print(f"wrote {path}")
+    return path
+
+
 def timed(fn, repeats=3):
     fn()  # warm-up: JIT compile
     ts = []
@@ -118,8 +142,12 @@ def main():
     lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
     cam = orbit_rig(1, 256, 256, RigConfig(target=tuple(((lo + hi) / 2).tolist()), subject_height=float(hi[1] - lo[1])))[0]
     vi = torch.from_numpy(split.vertex_index)
-    for mode, integ, guiding in (("rgb", "direct_projective", "none"), ("silhouette", "direct_projective", "none"), ("rgb", "prb", "none")):
-        R = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=2, integrator=integ, guiding=guiding, mode=mode))
+    # The default backward runs on one Dr.Jit thread (bit-identical gradients); the last case is
+    # the same render with the backward on every thread, for the price of that determinism.
+    cases = (("rgb", "direct_projective", "none", True), ("silhouette", "direct_projective", "none", True), ("rgb", "prb", "none", True),
+             ("rgb", "direct_projective", "none", False))
+    for mode, integ, guiding, det in cases:
+        R = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=2, integrator=integ, guiding=guiding, mode=mode, deterministic=det))
         with torch.no_grad():
             target = R(torch.from_numpy(mesh.vertices)).detach()
         shape = torch.full((1, 6), 0.45, requires_grad=True)
@@ -133,8 +161,9 @@ def main():
             loss.backward()
 
         t = timed(step, max(reps, 3) + 2)
-        tgt, ok = ("< 0.5 s", "yes" if t < 0.5 else "no") if integ == "direct_projective" and mode == "rgb" else ("", "")
-        row("differentiable fwd+bwd (body incl.)", f"256² 2 spp {integ} {mode}, guiding={guiding}", t, "s", tgt, ok)
+        tgt, ok = ("< 0.5 s", "yes" if t < 0.5 else "no") if integ == "direct_projective" and mode == "rgb" and det else ("", "")
+        backward = "backward on 1 thread (deterministic, the default)" if det else "backward on all threads (deterministic=False)"
+        row("differentiable fwd+bwd (body incl.)", f"256² 2 spp {integ} {mode}, guiding={guiding}, {backward}", t, "s", tgt, ok)
 
     # Turntable job: diffav's own overhead (set-up, conversions, file writing) against the time
     # the same views take to render alone, in the same process (so JIT kernels are warm for both).
@@ -169,16 +198,7 @@ def main():
     ratio_noset = (wall - sec["setup"] - render_only) / render_only
     row("turntable overhead / render, excl. set-up", f"{views} views: writing, previews, GIF, sheet", f"{100 * ratio_noset:.1f} %", "")
 
-    stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
-    out = Path(args.out)
-    head = "# diffav benchmarks\n\nRows are appended by the scripts in `eval/`. Each section is one run on one machine; compare numbers only within a section.\n"
-    text = out.read_text() if out.exists() else head
-    sec_md = [f"\n## bench_render.py, {stamp}\n", f"Machine: {machine()}; Mitsuba {backend.variant}.\n", "| benchmark | configuration | result | target | met |", "|---|---|---|---|---|"]
-    sec_md += [f"| {b} | {c} | {v} | {t} | {o} |" for b, c, v, t, o in rows]
-    from diffav.io.atomic import write_bytes
-
-    write_bytes(out, (text + "\n".join(sec_md) + "\n").encode())
-    print(f"wrote {out}")
+    append_section(args.out, section_text("bench_render.py", [f"Machine: {machine()}; Mitsuba {backend.variant}."], rows))
 
 
 if __name__ == "__main__":

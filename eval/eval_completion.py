@@ -12,14 +12,13 @@ unseen texels); the three stages infer in < 0.5 s per subject.
 from __future__ import annotations
 
 import argparse
-import datetime
 import os
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "eval"))
-from bench_render import machine  # eval/ scripts share it
+from bench_render import append_section, machine, section_text  # eval/ scripts share them
 
 # Where this project's machines keep the held-out and training sets and the CPU training run;
 # the environment variables (or the options) point elsewhere.
@@ -27,7 +26,6 @@ DATA = os.environ.get("DIFFAV_EVAL_DATA", "/work/data/ds_test")
 TRAIN_DATA = os.environ.get("DIFFAV_EVAL_TRAIN_DATA", "/work/data/ds_train")
 MODEL = os.environ.get("DIFFAV_EVAL_MODEL", "/work/data/run_cpu")
 
-HEAD = "# diffav benchmarks\n\nRows are appended by the scripts in `eval/`. Each section is one run on one machine; compare numbers only within a section.\n"
 MIOU_TARGET = 0.85
 SECONDS_TARGET = 0.5
 
@@ -77,20 +75,16 @@ def benchmark_rows(r: dict) -> list[tuple[str, str, str, str, str]]:
     return rows
 
 
-def section(r: dict, stamp: str, argv_note: str) -> str:
+def section(r: dict, argv_note: str) -> str:
     train = r["model_training"]
     steps = ", ".join(f"{k} {v.get('steps') if v.get('steps') is not None else '?'} steps" for k, v in train.items())
-    md = [
-        f"\n## eval_completion.py{argv_note}, {stamp}\n",
-        f"Machine: {machine()}; torch {r['timing']['torch_threads']} thread(s) on {r['timing']['device']}.\n",
+    notes = [
+        f"Machine: {machine()}; torch {r['timing']['torch_threads']} thread(s) on {r['timing']['device']}.",
         f"Data: {r['samples']} samples ({r['subjects']} subjects) of {r['dataset']}, {r['uv_res']}² UV; model {r['model']} ({steps}); "
         + (f"mean displacement fitted on {r['train_subjects']} subjects of {r['train_data']}." if r["train_data"] else "no mean-displacement baseline.")
-        + "".join(f" Note: {n}." for n in r["notes"]) + "\n",
-        "| benchmark | configuration | result | target | met |",
-        "|---|---|---|---|---|",
+        + "".join(f" Note: {n}." for n in r["notes"]),
     ]
-    md += [f"| {b} | {c} | {v} | {t} | {o} |" for b, c, v, t, o in benchmark_rows(r)]
-    return "\n".join(md) + "\n"
+    return section_text(f"eval_completion.py{argv_note}", notes, benchmark_rows(r))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -109,7 +103,6 @@ def main(argv: list[str] | None = None) -> int:
     from diffav.cli.common import one_line, setup_logging
     from diffav.cli.eval_cmd import EvalCompletionConfig, run_eval_completion
     from diffav.errors import DiffavError
-    from diffav.io.atomic import write_bytes
 
     setup_logging()
     if args.threads:
@@ -124,14 +117,11 @@ def main(argv: list[str] | None = None) -> int:
     except DiffavError as exc:
         print(f"eval_completion: error: {one_line(exc)}", file=sys.stderr)
         return 2
-    stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
     note = f" --max-samples {args.max_samples}" if args.max_samples else ""
-    sec = section(result, stamp, note)
+    sec = section(result, note)
     print(sec)
-    out = Path(args.benchmarks)
-    text = out.read_text() if out.exists() else HEAD
-    write_bytes(out, (text + sec).encode())
-    print(f"wrote {out}, {result['json']} and {result.get('contact_sheet', 'no contact sheet')}")
+    append_section(args.benchmarks, sec)
+    print(f"and {result['json']}, {result.get('contact_sheet', 'no contact sheet')}")
     return 0
 
 

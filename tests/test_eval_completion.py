@@ -324,13 +324,15 @@ def test_benchmark_script_appends_a_section(tiny_dataset, tiny_models, tmp_path)
     spec = importlib.util.spec_from_file_location("eval_completion", Path(__file__).resolve().parents[1] / "eval" / "eval_completion.py")
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
+    from bench_render import HEAD  # eval/ is on sys.path now: the scripts share their section writer
+
     bench = tmp_path / "BENCHMARKS.md"
-    bench.write_text(script.HEAD)
+    bench.write_text(HEAD)
     args = ["--data", str(tiny_dataset), "--model", str(tiny_models), "--train-data", "none", "--benchmarks", str(bench),
             "--out", str(tmp_path / "out"), "--max-samples", "2"]
     assert script.main(args) == 0
     text = bench.read_text()
-    assert text.startswith(script.HEAD) and "\n## eval_completion.py --max-samples 2, " in text and "\nMachine: " in text
+    assert text.startswith(HEAD) and "\n## eval_completion.py --max-samples 2, " in text and "\nMachine: " in text
     rows = [line.split(" | ") for line in text.splitlines() if line.startswith("| ") and "---" not in line][1:]
     assert all(len(r) == 5 for r in rows)
     by = {(r[0].lstrip("| "), r[1]): r for r in rows}
