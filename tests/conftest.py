@@ -12,6 +12,18 @@ import pytest
 FAILURES = Path(__file__).parent / "_failures"
 
 
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Torch on one thread for a module: fits and registrations are many small ops, faster on
+    one thread of a shared 2-core machine than on two. Use with ``pytest.mark.usefixtures``."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(scope="session")
 def backend():
     import diffav

@@ -27,12 +27,7 @@ RYOTA_KEYPOINTS = [
 FAST_FIT = dict(camera_iters=40, keypoint_iters=120, silhouette_iters=20, silhouette_res=128)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

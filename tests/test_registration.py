@@ -28,13 +28,7 @@ UV, TEX = 64, 128
 V2V_MM, SCAN_MM, PSNR_DB, MIOU = 15.0, 2.5, 16.0, 0.85
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Registration is many small torch ops: one thread is faster on a shared 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
