@@ -215,14 +215,14 @@ def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
 
 def texel_footprint(uv: np.ndarray, weight: np.ndarray, size: int) -> np.ndarray:
     """(size, size) float64: the bilinear weights that samples at ``uv`` ((N, 2), v up) with
-    ``weight`` ((N,)) put on each texel (row 0 at v = 1)."""
-    seen = np.zeros((size, size), np.float64)
-    xy = np.stack([uv[:, 0] * size - 0.5, (1.0 - uv[:, 1]) * size - 0.5], -1)
-    x0, y0 = np.floor(xy[:, 0]).astype(np.int64), np.floor(xy[:, 1]).astype(np.int64)
-    fx, fy = xy[:, 0] - x0, xy[:, 1] - y0
-    for dx, dy, w in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
-        np.add.at(seen, (np.clip(y0 + dy, 0, size - 1), np.clip(x0 + dx, 0, size - 1)), w * weight)
-    return seen
+    ``weight`` ((N,)) put on each texel (row 0 at v = 1): the adjoint of the solve's own
+    ``grid_sample``, so that "seen" means exactly what the solve can move."""
+    u = torch.from_numpy(np.asarray(uv, np.float32))
+    grid = torch.stack([u[:, 0] * 2 - 1, (1 - u[:, 1]) * 2 - 1], -1)[None, None]
+    ones = torch.zeros(1, 1, size, size, requires_grad=True)
+    sampled = torch.nn.functional.grid_sample(ones, grid, mode="bilinear", align_corners=False)[0, 0, 0]
+    (sampled * torch.from_numpy(np.asarray(weight, np.float32))).sum().backward()
+    return ones.grad[0, 0].double().numpy()
 
 
 def refine_texture(avatar, photo_srgb: np.ndarray, mask: np.ndarray, camera, visible: np.ndarray, cfg: RefineConfig) -> tuple[np.ndarray, dict]:
@@ -237,9 +237,8 @@ def refine_texture(avatar, photo_srgb: np.ndarray, mask: np.ndarray, camera, vis
     from diffav.avatar.assemble import avatar_render_mesh
     from diffav.io.images import linear_to_srgb, srgb_to_linear
     from diffav.photo.flat import FlatView, background_plate
-    from diffav.render.passes import render_rgb, render_surface
-
     from diffav.photo.inputs import person_window
+    from diffav.render.passes import render_rgb, render_surface
 
     k = max(1, int(cfg.texture_supersample))
     x0, y0, x1, y1 = person_window(mask, pad=2)
