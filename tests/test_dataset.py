@@ -301,8 +301,8 @@ def test_rebuild_removes_a_killed_write_s_temporary_file(scans, tmp_path):
     src = subset(scans, tmp_path / "scans", "a_smooth")
     out = tmp_path / "out"
     (out / "samples").mkdir(parents=True)
-    stale = out / "samples" / ".a_smooth.k3x9q.tmp.jsonl"
-    other = out / "samples" / ".b_other.k3x9q.tmp.jsonl"
+    stale = out / "samples" / ".a_smooth.k3x9ab_c.tmp.jsonl"
+    other = out / "samples" / ".b_other.k3x9ab_c.tmp.jsonl"
     stale.write_text('{"half": ')
     other.write_text('{"half": ')
     run_dataset_build(cfg(src, out, frontal=1, orbit=0, seg_views=0))

@@ -20,11 +20,19 @@ def test_json_safe_and_write_json(tmp_path):
 
 
 def test_remove_temporaries(tmp_path):
-    """Only atomic_path's temporaries go, and only the given target's when a stem is given."""
-    for name in (".a.x1.tmp.png", ".a.x2.tmp.json", ".ab.x3.tmp.png", ".b.x4.tmp.exr", "a.png", ".hidden", "c.tmp"):
+    """Only atomic_path's temporaries go (its exact names), and only the given target's when a
+    stem is given; a user's own dotfiles stay."""
+    from diffav.io.atomic import atomic_path
+
+    with atomic_path(tmp_path / "a.png") as t:
+        killed = t.name  # what a write killed at this point would leave
+    names = (killed, ".a.x1y2z3w4.tmp.json", ".ab.x1y2z3w4.tmp.png", ".b.x1y2z3w4.tmp.exr", ".hidden", "c.tmp", ".config.tmp",
+             ".a.short.tmp.png")
+    for name in names:
         (tmp_path / name).write_text("x")
     assert remove_temporaries(tmp_path, "a.") == 2
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".ab.x3.tmp.png", ".b.x4.tmp.exr", ".hidden", "a.png", "c.tmp"]
+    left = [".a.short.tmp.png", ".ab.x1y2z3w4.tmp.png", ".b.x1y2z3w4.tmp.exr", ".config.tmp", ".hidden", "a.png", "c.tmp"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == left
     assert remove_temporaries(tmp_path) == 2
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".hidden", "a.png", "c.tmp"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [n for n in left if n not in (".ab.x1y2z3w4.tmp.png", ".b.x1y2z3w4.tmp.exr")]
     assert remove_temporaries(tmp_path / "missing") == 0

@@ -305,8 +305,8 @@ def test_resume_renders_only_missing_views(red_cube, tmp_path):
     for f in [*(out / "views").glob("view_001*"), out / "cameras" / "view_001.json"]:
         f.unlink()
     # What a run killed mid-write leaves: the rerun removes it.
-    (out / "views" / ".view_001.k3x9.tmp.exr").write_bytes(b"half")
-    (out / "cameras" / ".view_001.k3x9.tmp.json").write_text("{")
+    (out / "views" / ".view_001.k3x9ab_c.tmp.exr").write_bytes(b"half")
+    (out / "cameras" / ".view_001.k3x9ab_c.tmp.json").write_text("{")
     s = run_render(cfg)
     assert not list(out.rglob("*.tmp*"))
     assert (s["rendered"], s["skipped"]) == (1, 2)

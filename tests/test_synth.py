@@ -107,7 +107,7 @@ def test_regenerating_a_subject_removes_a_killed_write(tmp_path):
     generated again, and the temporary file goes."""
     folder = tmp_path / "c" / "subject_00000"
     folder.mkdir(parents=True)
-    (folder / ".scan.k3x9.tmp.obj").write_text("v 0 0")
+    (folder / ".scan.k3x9ab_c.tmp.obj").write_text("v 0 0")
     r = _run(tmp_path / "c", 1)
     assert r["generated"] == 1
     assert (folder / "params.json").is_file() and not list(folder.glob(".*tmp*"))

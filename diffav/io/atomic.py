@@ -80,11 +80,16 @@ def remove_temporaries(folder: str | Path, stem: str = "") -> int:
     killed mid-write (``.<stem>.<random>.tmp<suffix>``), those of targets named ``stem...`` or
     all of them. Call it only where no other process is writing into ``folder``. Returns how
     many went."""
+    import re
+
+    # Exactly atomic_path's names: "." + target stem + "." + mkstemp's 8 random characters +
+    # ".tmp" + the target's suffix; a user's own dotfile in the folder is never matched.
+    own = re.compile(r"\.(.+)\.[a-z0-9_]{8}\.tmp(\.[^.]+)?")
     n = 0
     folder = Path(folder)
     if folder.is_dir():
         for p in folder.glob(f".{stem}*.tmp*"):
-            if p.is_file() and ".tmp" in p.name:
+            if p.is_file() and own.fullmatch(p.name):
                 p.unlink(missing_ok=True)
                 n += 1
     return n
