@@ -138,10 +138,22 @@ def _fast_blend_shape_parser():
 def _new_anny():
     """``anny.Anny()`` as diffav uses it (every default: rig ``anny``, topology ``anny``, no local
     changes, no facial actions, compact phenotype blend shapes), float64 as anny builds it."""
+    import fcntl
+
     import anny  # heavy: imports warp; kept out of `import diffav`
 
-    with _fast_blend_shape_parser():  # consulted only when anny has to build a cache entry
-        return anny.Anny()
+    # anny writes its cache entries in place, so two processes building it at once (two tests,
+    # a demo beside `make test`) could read each other's half-written files. One lock per cache
+    # folder makes the second wait for the first and then load what it built.
+    cache = cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)
+    with open(cache / ".diffav-build.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            with _fast_blend_shape_parser():  # consulted only when anny has to build a cache entry
+                return anny.Anny()
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 def build_cache() -> Path:
