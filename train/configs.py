@@ -24,6 +24,14 @@ for _stage in list(PRESETS):
     PRESETS[f"{_stage}-gpu"] = replace(PRESETS[_stage], width=64, n_res=9, critic_width=64, batch_size=16, steps=50_000)
 
 
+# The length network of `diffav edit length` (train/train_length.py): the shipped generators' size,
+# trained on UV-space pairs of generated subjects at other sleeve and trouser lengths. Its output
+# has six channels (texture and label colours), which TensorBoard's image grid cannot show.
+PRESETS["length"] = TrainConfig(stage="length", weights=LossWeights(gan=1.0, l1=100.0, dssim=50.0), steps=3000,
+                                max_minutes=40.0, image_every=10**9)
+PRESETS["length-tiny"] = replace(PRESETS["length"], **{**_TINY, "image_every": 10**9}, max_minutes=0.0)
+
+
 def preset(name: str) -> TrainConfig:
     """The preset called ``name`` (a stage name gives that stage's default)."""
     from diffav.errors import InputError

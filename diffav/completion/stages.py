@@ -46,6 +46,10 @@ SPECS = {
     "segmentation": StageSpec("segmentation", 11, 3, "sigmoid",
                               "partial label colours * vis (3), vis (1), mirror-filled colours (3), mirror vis (1), u v (2), layout (1)"),
     "displacement": StageSpec("displacement", 6, 3, "tanh", "full label colours (3), u v (2), layout (1)"),
+    # The editing network of ``diffav edit length`` (not part of the completion chain, see
+    # diffav.edit): repaints the texels a new sleeve or trouser length changes.
+    "length": StageSpec("length", 10, 6, "sigmoid",
+                        "texture * keep (3), keep (1), edited label colours (3), u v (2), layout (1)"),
 }
 
 
@@ -150,6 +154,14 @@ def displacement_input(segmentation, ctx: UVContext) -> torch.Tensor:
     return torch.cat([labels_to_colors(lab, ctx.palette), _context_channels(ctx, lab.shape[0], lab.device)], 1)
 
 
+def length_input(texture, keep, edit_segmentation, ctx: UVContext) -> torch.Tensor:
+    """texture (B, 3, R, R) in [0, 1], keep (B, 1, R, R) (0 on the texels to repaint), edited
+    labels (B, R, R) -> length-network input (B, 10, R, R)."""
+    tex, keep = check_texture(texture, ctx), check_visibility(keep, ctx)
+    lab = check_labels(edit_segmentation, ctx)
+    return torch.cat([tex * keep, keep, labels_to_colors(lab, ctx.palette), _context_channels(ctx, lab.shape[0], lab.device)], 1)
+
+
 def stage_input(stage: str, batch: dict, ctx: UVContext) -> torch.Tensor:
     """The generator input of ``stage`` from a :class:`~diffav.data.dataset.CompletionDataset` batch.
 
@@ -161,6 +173,8 @@ def stage_input(stage: str, batch: dict, ctx: UVContext) -> torch.Tensor:
         return segmentation_input(batch["partial_segmentation"], batch["visibility"], ctx)
     if stage == "displacement":
         return displacement_input(batch["gt_segmentation"], ctx)
+    if stage == "length":
+        return length_input(batch["texture"], batch["keep"], batch["edit_segmentation"], ctx)
     check_stage(stage)
     raise AssertionError(stage)
 
@@ -168,7 +182,7 @@ def stage_input(stage: str, batch: dict, ctx: UVContext) -> torch.Tensor:
 def stage_target(stage: str, batch: dict, ctx: UVContext) -> torch.Tensor:
     """What the generator of ``stage`` should output, in its output range: texture (B, 3, R, R) in
     [0, 1], segmentation colours (B, 3, R, R) in [0, 1], displacement / DISP_SCALE (B, 3, R, R)
-    in [-1, 1]."""
+    in [-1, 1]; length: texture and label colours (B, 6, R, R) in [0, 1]."""
     if stage == "texture":
         return check_texture(batch["gt_texture"], ctx)
     if stage == "segmentation":
@@ -176,6 +190,9 @@ def stage_target(stage: str, batch: dict, ctx: UVContext) -> torch.Tensor:
     if stage == "displacement":
         d = _check_map(torch.as_tensor(batch["gt_displacement"], dtype=torch.float32), 3, ctx, "displacement", "")
         return (d / DISP_SCALE).clamp(-1, 1)
+    if stage == "length":
+        seg = labels_to_colors(check_labels(batch["gt_segmentation"], ctx), ctx.palette)
+        return torch.cat([check_texture(batch["gt_texture"], ctx), seg], 1)
     check_stage(stage)
     raise AssertionError(stage)
 
