@@ -24,6 +24,7 @@ from diffav.avatar import (
     masked_ssim,
 )
 from diffav.completion.model import Completion
+from diffav.core.metrics import PSNR_CAP_DB
 from diffav.errors import InputError
 
 R = 64
@@ -187,7 +188,7 @@ def images():
 
 def test_identical_images_are_perfect(images):
     ref, mask = images
-    assert masked_psnr(ref, ref.copy(), mask) == math.inf
+    assert masked_psnr(ref, ref.copy(), mask) == PSNR_CAP_DB  # capped, so JSON and means keep a number
     assert masked_ssim(ref, ref.copy(), mask) == pytest.approx(1.0, abs=1e-9)
 
 
@@ -202,7 +203,7 @@ def test_metrics_match_naive_references_and_ignore_the_background(images):
     assert m["ssim"] < 0.99 and m["pixels"] == mask.sum()
     outside = ref.copy()
     outside[~mask] = 0.0  # anything may happen outside the person
-    assert compare_images(outside, ref, mask)["psnr"] == math.inf
+    assert compare_images(outside, ref, mask)["psnr"] == PSNR_CAP_DB
     assert math.isnan(masked_psnr(ref, ref, np.zeros_like(mask)))
     with pytest.raises(InputError):
         masked_psnr(ref, ref[:10], mask)

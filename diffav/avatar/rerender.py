@@ -10,11 +10,11 @@ person pixel that the avatar misses (it shows background there) does.
 from __future__ import annotations
 
 import copy
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from diffav.core import metrics
 from diffav.errors import InputError
 
 # Mean absolute sRGB error that saturates the heatmap's colour scale.
@@ -36,27 +36,17 @@ def _pair(rendered, reference, mask) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 def masked_psnr(rendered: np.ndarray, reference: np.ndarray, mask: np.ndarray) -> float:
-    """PSNR in dB over the mask's pixels, values in [0, 1]; inf for identical pixels.
+    """PSNR in dB over the mask's pixels, values in [0, 1] (:mod:`diffav.core.metrics`).
 
     Args:
         rendered, reference: (H, W, 3) sRGB in [0, 1]. mask: (H, W) bool.
     """
-    a, b, m = _pair(rendered, reference, mask)
-    if not m.any():
-        return float("nan")
-    mse = float(np.mean((a[m] - b[m]) ** 2))
-    return float("inf") if mse == 0.0 else 10.0 * math.log10(1.0 / mse)
+    return metrics.masked_psnr(*_pair(rendered, reference, mask))
 
 
 def masked_ssim(rendered: np.ndarray, reference: np.ndarray, mask: np.ndarray) -> float:
-    """Mean SSIM (scikit-image, 7x7 windows, per channel) over the mask's pixels; 1 when identical."""
-    from skimage.metrics import structural_similarity
-
-    a, b, m = _pair(rendered, reference, mask)
-    if not m.any():
-        return float("nan")
-    _, smap = structural_similarity(a, b, channel_axis=-1, data_range=1.0, full=True)
-    return float(np.mean(smap[m]))
+    """Mean SSIM over the mask's pixels (:mod:`diffav.core.metrics`); 1 when identical."""
+    return metrics.masked_ssim(*_pair(rendered, reference, mask))
 
 
 def compare_images(rendered: np.ndarray, reference: np.ndarray, mask: np.ndarray) -> dict:

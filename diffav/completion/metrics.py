@@ -13,21 +13,17 @@ import math
 
 import numpy as np
 
-# A region whose error is exactly zero has infinite PSNR; JSON and means want a number.
-PSNR_CAP_DB = 100.0
+from diffav.core.metrics import PSNR_CAP_DB, as_float64, as_mask  # noqa: F401  (PSNR_CAP_DB: re-export)
+from diffav.core.metrics import masked_psnr as _masked_psnr
+from diffav.core.metrics import masked_ssim as _masked_ssim
+from diffav.core.metrics import ssim_map as _ssim_map
 
 
 def _np(x, dtype=np.float64) -> np.ndarray:
-    if hasattr(x, "detach"):
-        x = x.detach().cpu().numpy()
-    return np.asarray(x, dtype=dtype)
+    return as_float64(x) if dtype == np.float64 else np.asarray(as_float64(x), dtype)
 
 
-def _bool(x) -> np.ndarray:
-    m = _np(x, np.float64)
-    if m.ndim == 3 and m.shape[0] == 1:
-        m = m[0]
-    return m > 0.5
+_bool = as_mask
 
 
 def regions(layout, visibility) -> dict[str, np.ndarray]:
@@ -46,37 +42,22 @@ def masked_l1(pred, target, mask) -> float:
 
 
 def masked_psnr(pred, target, mask, data_range: float = 1.0) -> float:
-    """10 log10(data_range² / MSE) over the texels in ``mask`` (all channels), in dB, at most
-    :data:`PSNR_CAP_DB`."""
-    m = _bool(mask)
-    if not m.any():
-        return math.nan
-    mse = float(((_np(pred) - _np(target))[:, m] ** 2).mean())
-    if mse <= data_range**2 * 10 ** (-PSNR_CAP_DB / 10):
-        return PSNR_CAP_DB
-    return 10.0 * math.log10(data_range**2 / mse)
+    """PSNR in dB over the texels in ``mask`` (all channels), at most :data:`PSNR_CAP_DB`
+    (:mod:`diffav.core.metrics`' convention); (C, R, R), (C, R, R), (R, R)."""
+    return _masked_psnr(pred, target, mask, data_range, channel_axis=0)
 
 
 def ssim_map(pred, target, data_range: float = 1.0) -> np.ndarray:
-    """Per-texel SSIM (Gaussian window, sigma 1.5, as in Wang et al. 2004), averaged over channels:
+    """Per-texel SSIM (:mod:`diffav.core.metrics`' convention), averaged over channels:
     (C, R, R), (C, R, R) -> (R, R)."""
-    from skimage.metrics import structural_similarity
-
-    p, t = _np(pred), _np(target)
-    _, full = structural_similarity(p, t, data_range=data_range, channel_axis=0, gaussian_weights=True, sigma=1.5,
-                                    use_sample_covariance=False, full=True)
-    return full.mean(0)
+    return _ssim_map(pred, target, data_range, channel_axis=0)
 
 
 def masked_ssim(pred, target, mask, data_range: float = 1.0, full: np.ndarray | None = None) -> float:
     """Mean SSIM of the texels in ``mask``. Each texel's SSIM looks at its 11² neighbourhood, so
     texels just outside the region count a little: give pred and target the same values off
     the layout to keep the gutter out of it. ``full``: a precomputed :func:`ssim_map`."""
-    m = _bool(mask)
-    if not m.any():
-        return math.nan
-    full = ssim_map(pred, target, data_range) if full is None else full
-    return float(full[m].mean())
+    return _masked_ssim(pred, target, mask, data_range, channel_axis=0, full=full)
 
 
 def label_iou(pred, target, mask, num_labels: int) -> np.ndarray:

@@ -118,9 +118,34 @@ def ms_ssim(
     renormalised to sum to 1 (5 scales need >= 161 px, i.e. (win_size - 1) * 16 + 1); an image
     shorter than win_size uses a single scale with the window cut to the largest odd size that
     fits. With weights=(1,) this is plain single-scale SSIM.
+
+    Where every one of 5 scales fits and no side is ever odd (e.g. the 256² UV maps of training),
+    this is exactly pytorch-msssim's ``ms_ssim`` (same window, pooling and relu), which computes
+    it; that library refuses images under 161 px and pads odd sides on both ends, so the rest
+    goes through :func:`ms_ssim_scales`, the same computation written out (tests/test_metrics.py
+    checks the two agree).
     """
     if pred.shape != target.shape or pred.ndim != 4:
         raise ValueError(f"ms_ssim: pred {tuple(pred.shape)} and target {tuple(target.shape)} must be equal (B, C, H, W)")
+    h, w = pred.shape[-2:]
+    if len(weights) == 5 and min(h, w) > (win_size - 1) * 16 and h % 16 == 0 and w % 16 == 0:
+        from pytorch_msssim import ms_ssim as library_ms_ssim
+
+        wts = [float(x) / sum(weights) for x in weights]
+        return library_ms_ssim(pred, target, data_range=data_range, size_average=False, win_size=win_size,
+                               win_sigma=sigma, weights=wts)
+    return ms_ssim_scales(pred, target, data_range, weights, win_size, sigma)
+
+
+def ms_ssim_scales(
+    pred: torch.Tensor,
+    target: torch.Tensor,
+    data_range: float = 1.0,
+    weights: Sequence[float] = MS_SSIM_WEIGHTS,
+    win_size: int = 11,
+    sigma: float = 1.5,
+) -> torch.Tensor:
+    """:func:`ms_ssim` at any size, written out: (B, C, H, W), (B, C, H, W) -> (B,)."""
     side = min(pred.shape[-2:])
     if side < win_size:
         win_size = side if side % 2 else side - 1

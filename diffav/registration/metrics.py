@@ -1,6 +1,6 @@
 """How good a registration is: scan-to-registration distances, silhouette agreement, and, for
-generated scans with their ground truth, vertex-to-vertex error, texture PSNR and segmentation
-mIoU. Distances are reported in millimetres."""
+generated scans with their ground truth, vertex-to-vertex error (texture PSNR:
+:mod:`diffav.core.metrics`; segmentation mIoU: :mod:`diffav.registration.segment`). Distances are reported in millimetres."""
 
 from __future__ import annotations
 
@@ -47,15 +47,6 @@ def vertex_to_vertex(a: np.ndarray, b: np.ndarray) -> dict:
     """Mean, median and p95 of |a_i - b_i| over corresponding vertices, mm."""
     e = np.linalg.norm(np.asarray(a, np.float64) - np.asarray(b, np.float64), axis=1) * 1000
     return {"mean_mm": round(float(e.mean()), 3), "median_mm": round(float(np.median(e)), 3), "p95_mm": round(float(np.percentile(e, 95)), 3)}
-
-
-def psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
-    """PSNR in dB of two images in [0, 1] (over ``mask`` when given)."""
-    d = (np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2
-    if mask is not None:
-        d = d[np.asarray(mask, bool)]
-    mse = float(d.mean())
-    return float("inf") if mse == 0 else round(10 * np.log10(1.0 / mse), 3)
 
 
 def silhouette_iou(pred: np.ndarray, target: np.ndarray) -> float:

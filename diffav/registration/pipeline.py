@@ -421,6 +421,7 @@ def _gt_metrics(gt_dir: Path, scan, body, A, fit, space, texture, gt_texture, se
     segmentation, never to make it (unless given as --scan-labels)."""
     import torch
 
+    from diffav.core.metrics import masked_psnr
     from diffav.io.images import read_image, read_label_map
     from diffav.registration import metrics
     from diffav.registration.segment import mean_iou
@@ -442,7 +443,7 @@ def _gt_metrics(gt_dir: Path, scan, body, A, fit, space, texture, gt_texture, se
     if gt_texture is not None and (gt_dir / "gt_texture.png").is_file():
         gt = read_image(gt_dir / "gt_texture.png")[..., :3]
         if gt.shape[:2] == gt_texture.shape[:2]:
-            out["texture_psnr_db"] = metrics.psnr(gt_texture.astype(np.float64) / 255.0, gt, layout)
+            out["texture_psnr_db"] = round(masked_psnr(gt_texture.astype(np.float64) / 255.0, gt, layout), 3)
     if seg is not None and (gt_dir / "gt_segmentation.png").is_file():
         gts = read_label_map(gt_dir / "gt_segmentation.png")
         if gts.shape == seg.labels.shape:
