@@ -20,10 +20,15 @@ diagonal gradient, noise or blob images. The photo is built here from the lower-
 scene and the backdrop differ.
 
 Each photo goes through the job as a user runs it, ``diffav avatar photo.png --completion METHOD``:
-MediaPipe mask and keypoints, the shipped garment parser, the default focal length, no refine, no
-turntable (``views=0``) and no report.png (``report=False``: the report does not change the
-avatar), with the models loaded once. METHODS: ``model`` (the networks) and the baselines
-``mirror``, ``telea``, ``mean-part``, ``prior`` through the very same job.
+MediaPipe mask and keypoints, the shipped garment parser, the default focal length, no refine.
+The stages before the completion (detection, fit, labels, partial maps) do not depend on the
+method, so they run once per subject (:func:`fit_subject`, by the very functions the job calls)
+and are cached under ``--work``; every method then completes the same partial maps and is
+assembled and given the photo's colours as the job does (:func:`complete_avatar`); the re-render,
+export and animations, which do not change the avatar, are skipped. METHODS: ``model`` (the
+networks), ``guided`` (the networks held to the structural prior,
+:mod:`diffav.completion.guided`) and the baselines ``mirror``, ``telea``, ``mean-part``,
+``prior``.
 
 Scores, in the views the photo never saw (photo + 90, 135, 180, 225, 270 degrees):
 
@@ -72,7 +77,7 @@ CHECK_RES, CHECK_SPP = 256, 16  # as bench_photo's truth_checks
 COLOUR_LABELS = ("skin", "hair", "upper", "lower", "shoes")
 MIN_PIXELS = 50
 KEEP = 0.9  # a long sleeve / trouser leg "survives" when at least this share of its texels stays labelled
-METHODS = ("model", "mirror", "telea", "mean-part", "prior")
+METHODS = ("model", "guided", "mirror", "telea", "mean-part", "prior")
 
 
 def subject_config(index: int) -> str:
@@ -238,21 +243,89 @@ def survival(result, subj) -> dict:
     return out
 
 
-def run_one(body, sp, joints, labels, photo: Path, method: str, work: Path, completer) -> dict:
-    """One photo through the job with ``--completion method``; the record (and its back views)
-    is cached in ``work/method``."""
+def fit_subject(body, photo: Path, completer, cache: Path):
+    """The job's stages up to the completion, run once per subject and kept in ``cache`` (so every
+    method completes the very same fit and partial maps, and a killed run resumes): the photo,
+    MediaPipe's mask and keypoints, the default focal length, the fit, the shipped parser's labels
+    and the partial maps, each by the function :func:`diffav.photo.pipeline.photo_avatar` calls.
+    Returns (photo, mask, fit, partial, sources)."""
+    from diffav.io.atomic import atomic_path, write_json
+    from diffav.photo.fit import BodyFit, FitConfig, fit_body
+    from diffav.photo.inputs import load_photo
+    from diffav.photo.partial import PhotoPartial, photo_partial_maps
+    from diffav.photo.pipeline import (
+        PhotoAvatarConfig,
+        garment_labels,
+        gather_evidence,
+        intrinsics_for,
+    )
+    from diffav.render.camera import Camera
+
+    cfg = PhotoAvatarConfig(photo=str(photo), out=str(cache), views=0, progress=False)
+    ph = load_photo(cfg.photo, cfg.max_side)
+    arrays, meta = cache / "fit.npz", cache / "fit.json"
+    if arrays.is_file() and meta.is_file():
+        md = json.loads(meta.read_text())
+        with np.load(arrays) as z:
+            a = {k: z[k] for k in z.files}
+        fit = BodyFit(a["pose"], a["shape"], Camera.from_dict(md["camera"]), a["vertices"], a["joints"], md["metrics"],
+                      clothed_vertices=a["clothed_vertices"])
+        partial = PhotoPartial(a["p_texture"], a["p_visibility"], a["p_confidence"], a["p_segmentation"], md["coverage"], md["erode"])
+        return ph, a["mask"], fit, partial, md["sources"]
+    evidence = gather_evidence(ph, cfg)
+    K, _ = intrinsics_for(ph, cfg)
+    fcfg = FitConfig(keypoint_iters=cfg.keypoint_iters, silhouette_iters=cfg.silhouette_iters, silhouette_res=cfg.silhouette_res)
+    fit = fit_body(body, evidence.keypoints, K, ph.width, ph.height, evidence.mask, evidence.cut_off, fcfg)
+    labels, label_source = garment_labels(ph, evidence, cfg, body, fit)
+    partial = photo_partial_maps(ph.srgb, evidence.mask, body, fit.clothed_vertices, fit.camera, completer.uv_res, labels)
+    sources = {**evidence.sources, "labels": label_source}
+    cache.mkdir(parents=True, exist_ok=True)
+    with atomic_path(arrays) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, pose=fit.pose, shape=fit.shape, vertices=fit.vertices, joints=fit.joints,
+                            clothed_vertices=fit.clothed_vertices, mask=evidence.mask, p_texture=partial.texture,
+                            p_visibility=partial.visibility, p_confidence=partial.confidence, p_segmentation=partial.segmentation)
+    write_json(meta, {"camera": fit.camera.to_dict(), "metrics": fit.metrics, "coverage": partial.coverage, "erode": partial.erode,
+                      "sources": sources})
+    return ph, evidence.mask, fit, partial, sources
+
+
+def complete_avatar(body, completer, ph, mask, fit, partial, method: str):
+    """The job's completion and assembly on a cached fit, by the functions photo_avatar calls
+    (no re-render, export or animations: they do not change the avatar). Returns (a namespace
+    like photo_avatar's result, seconds of the completion step alone)."""
+    from diffav.avatar.assemble import assemble_avatar
+    from diffav.photo.pipeline import (
+        PhotoAvatarConfig,
+        complete_maps,
+        garment_consistency_of,
+        photo_texture,
+    )
+
+    cfg = PhotoAvatarConfig(completion=method)
+    t0 = time.perf_counter()
+    completion = complete_maps(completer, partial, cfg.completion)
+    seconds = time.perf_counter() - t0
+    avatar = assemble_avatar(body, completion, shape=fit.shape, pose=fit.pose, texture_size=cfg.texture_size)
+    avatar = photo_texture(avatar, ph, mask, body, fit)
+    consistency = garment_consistency_of(avatar, completion, partial, completer.ctx)
+    return SimpleNamespace(fit=fit, avatar=avatar, completion=completion, partial=partial, completer=completer,
+                           consistency=consistency), seconds
+
+
+def run_one(body, sp, joints, labels, fitted, method: str, work: Path, completer) -> dict:
+    """One subject's cached fit completed with ``--completion method``; the record (and its back
+    views) is cached in ``work/method``."""
     from diffav.avatar.demo import turned_views
     from diffav.io.atomic import write_json
     from diffav.io.images import write_png
-    from diffav.photo.pipeline import PhotoAvatarConfig, photo_avatar
 
     out = work / method
     done = out / "record.json"
     if done.is_file():
         return json.loads(done.read_text())
-    cfg = PhotoAvatarConfig(photo=str(photo), out=str(out / "avatar"), completion=method, views=0, progress=False)
+    ph, mask, fit, partial, sources = fitted
     t0 = time.perf_counter()
-    result = photo_avatar(cfg, completer=completer, report=False)
+    result, seconds = complete_avatar(body, completer, ph, mask, fit, partial, method)
     wall = time.perf_counter() - t0
     rows, align = turned_views(scan_mesh(sp), sp.camera, joints, result.fit, result.avatar, UNSEEN_YAWS, CHECK_RES, CHECK_SPP)
     out.mkdir(parents=True, exist_ok=True)
@@ -264,10 +337,9 @@ def run_one(body, sp, joints, labels, photo: Path, method: str, work: Path, comp
         if dy == BACK_YAW:
             write_png(out / "back_truth.png", (np.clip(r["truth"], 0, 1) * 255 + 0.5).astype(np.uint8))
             write_png(out / "back_avatar.png", (np.clip(r["avatar"], 0, 1) * 255 + 0.5).astype(np.uint8))
-    m = result.report["metrics"]
-    rec = {"method": method, "wall": wall, "sources": result.report["input"]["sources"], "views": views,
-           "depth_ratio": align["depth_ratio"], "consistency": m.get("garment_consistency"),
-           "fit_iou_job_mask": m["fit"]["silhouette_iou"], "survival": survival(result, sp.subject)}
+    rec = {"method": method, "wall": wall, "completion_s": seconds, "sources": sources, "views": views,
+           "depth_ratio": align["depth_ratio"], "consistency": result.consistency,
+           "fit_iou_job_mask": fit.metrics["silhouette_iou"], "survival": survival(result, sp.subject)}
     write_json(done, rec)
     return rec
 
@@ -320,9 +392,10 @@ def main():
             labels = truth_label_views(sp, joints, UNSEEN_YAWS)
             info = outfit_kinds(sp.subject)
             write_json(info_path, info)
+            fitted = fit_subject(body, photo, completer, sw / "fit")
         kinds.append(info)
         for m in methods:
-            rec = run_one(body, sp, joints, labels, photo, m, sw, completer) if not cached else json.loads((sw / m / "record.json").read_text())
+            rec = run_one(body, sp, joints, labels, fitted, m, sw, completer) if not cached else json.loads((sw / m / "record.json").read_text())
             recs[m].append(rec)
             print(f"subject {i} ({info['pose_kind']}, {info['upper']}/{info['lower']}) {m}: {rec['wall']:.1f} s, PSNR "
                   + ", ".join(f"{k}: {v['psnr']:.1f}" for k, v in rec["views"].items())
@@ -350,7 +423,8 @@ def main():
     for m in methods:
         rs = recs[m]
         cfg = f"--completion {m}; {subj}"
-        row(f"[{m}] wall time of the job", cfg + ", no turntable, models loaded once", stat([r["wall"] for r in rs], "{:.1f}") + " s")
+        row(f"[{m}] completion step | completion + assembly + photo texture", cfg + ", on the cached fit, models loaded once",
+            stat([r["completion_s"] for r in rs]) + " s | " + stat([r["wall"] for r in rs], "{:.1f}") + " s")
         for dy in UNSEEN_YAWS:
             k = f"{dy:g}"
             row(f"[{m}] unseen view photo + {k}°: masked PSNR | SSIM | silhouette IoU", cfg + ", each camera turned about its own body's hips",

@@ -33,6 +33,11 @@ from diffav.errors import InputError
 log = logging.getLogger(__name__)
 
 
+# The completions that run the networks: as they are, or held to the structural prior
+# (:mod:`diffav.completion.guided`); the rest are the baselines of :mod:`diffav.completion.baselines`.
+LEARNT_COMPLETIONS: tuple[str, ...] = ("model", "guided")
+
+
 @dataclass
 class PhotoAvatarConfig:
     """Build a textured, animatable avatar from one photo of a person.
@@ -45,7 +50,9 @@ class PhotoAvatarConfig:
         labels: garment label image of the photo's size (0 background, 1 skin, 2 face, 3 hair,
             4 upper, 5 lower, 6 shoes). Wins over the garment parser.
         models: folder of the completion models; None: the shipped ones.
-        completion: how the texture and segmentation are completed: 'model' (the networks), or a
+        completion: how the texture and segmentation are completed: 'model' (the networks),
+            'guided' (the networks held to the photo's garment colours and the structural prior,
+            with the long-sleeve and hair rules of :mod:`diffav.completion.guided`), or a
             baseline through the very same job: 'mirror' (the body's 3D reflections), 'telea'
             (inpainting in UV), 'mean-part' (each body part's mean colour, majority label) or
             'prior' (the structural prior on the networks' segmentation: same-label 3D mirror,
@@ -117,13 +124,13 @@ class PhotoAvatarConfig:
             raise InputError(f"--focal-px must be a positive number, got {self.focal_px}")
         if not (math.isfinite(self.focal_35mm) and 5.0 <= self.focal_35mm <= 2000.0):
             raise InputError(f"--focal-35mm must be in [5, 2000] mm, got {self.focal_35mm}")
-        if self.completion != "model":
+        if self.completion not in LEARNT_COMPLETIONS:
             from diffav.completion.baselines import COMPLETIONS, completion_name
 
             try:
                 completion_name(self.completion)
             except InputError:
-                choices = ", ".join(["model", *(c.replace("_", "-") for c in COMPLETIONS)])
+                choices = ", ".join([*LEARNT_COMPLETIONS, *(c.replace("_", "-") for c in COMPLETIONS)])
                 raise InputError(f"--completion must be one of {choices}, got {self.completion!r}") from None
         if self.animation not in ("gif", "mp4"):
             raise InputError(f"--animation must be gif or mp4, got {self.animation!r}")
@@ -252,6 +259,14 @@ def complete_maps(completer, partial, method: str = "model"):
     seg = torch.from_numpy(partial.segmentation)
     if method == "model":
         return completer.complete(tex, vis, seg, source="photo")
+    if method == "guided":
+        from diffav.completion.guided import guided_completion
+        from diffav.completion.model import numpy_hwc
+
+        net = completer.complete(tex, vis, seg, source="photo")
+        t, s = guided_completion(numpy_hwc(net.texture), net.segmentation.numpy(), partial.texture, partial.segmentation,
+                                 partial.visibility, completer.ctx)
+        return completer.with_maps(torch.from_numpy(t).permute(2, 0, 1).contiguous(), torch.from_numpy(s))
     from diffav.completion.baselines import complete_with, completion_name
 
     name = completion_name(method)

@@ -1,0 +1,225 @@
+"""``--completion guided``: the completion networks held to the structural prior, at inference time.
+
+On real photos the networks' back and sides drift from the garments the photo shows (pastel
+smudges on a grey hoodie, face colours on the back of the head, a long sleeve cut short): they
+were trained on generated subjects' exact partial maps, lit by the studio rig, with albedo
+targets. Without retraining, this module keeps what the networks get right (where the garments
+are, their shading and structure) and takes from the photo what they get wrong (each garment's
+colour), so that the worst case is the prior (:mod:`diffav.completion.prior`), not noise.
+
+Segmentation (:func:`guided_labels`), on top of the network's:
+
+1. seen texels keep the photo's labels;
+2. limbs: an unseen texel of an arm or a leg takes the label of its seen 3D mirror (front/back,
+   then left/right, then both; :mod:`diffav.uv.mirror`) on the same segment (forearm, upper arm,
+   calf, thigh): the back of a trouser leg is the front's garment;
+3. sleeves and trousers reaching the wrist / ankle stay long: when most of the seen, labelled
+   texels in the distal third of a forearm (calf) are ``upper`` (``lower``), every unseen skin
+   texel of that forearm and upper arm (calf and thigh) becomes ``upper`` (``lower``);
+4. the back of the head is hair: an unseen head texel labelled face whose front/back mirror the
+   photo saw as face becomes hair, when the photo saw hair.
+
+Texture (:func:`guided_texture`), for each garment label L of that segmentation, over its unseen
+texels U (in CIELAB, against the photo's seen texels S of L):
+
+- lighting and colour: the network's colours on U are shifted so their median is the median of
+  S (the seen texels are lit by the photo, the network paints albedo: this matches the garment's
+  low-frequency brightness and hue to what the photo shows), and their chroma deviations about
+  that median are scaled down so that their 90th percentile is at most that of S (a rainbow
+  cannot be more varied than the garment the photo saw);
+- trust: the network keeps weight w on U, the structural prior (same-label mirror, nearest seen
+  same-label texel, label median) 1 - w, where w falls linearly from 1 to 0 as the network's
+  original drift grows: its median's ΔE76 from the seen median from :attr:`GuideConfig.keep_delta_e`
+  to :attr:`GuideConfig.drop_delta_e`, or its chroma-spread ratio (as in
+  :mod:`diffav.completion.consistency`) from ``keep_spread`` to ``drop_spread`` (the smaller w of the two);
+- a label the photo saw fewer than ``min_seen`` texels of keeps the network's colours (nothing to
+  match them to).
+
+Seen texels keep the photo's colours exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from diffav.completion.context import UVContext
+
+
+@dataclass(frozen=True)
+class GuideConfig:
+    """Attributes:
+    keep_delta_e, drop_delta_e: ΔE76 of the network's unseen median from the seen median at which
+        the network keeps all of its weight, and none of it.
+    keep_spread, drop_spread: the same for its chroma-spread ratio.
+    min_seen: seen texels a label needs for its colours to be matched.
+    max_mirror_distance: metres, for the label mirrors (as :func:`diffav.completion.prior.mirror_sources`).
+    distal_share: the share of seen distal texels that must carry the garment for the limb to stay long.
+    """
+
+    keep_delta_e: float = 8.0
+    drop_delta_e: float = 20.0
+    keep_spread: float = 1.5
+    drop_spread: float = 3.0
+    min_seen: int = 20
+    max_mirror_distance: float = 0.04
+    distal_share: float = 0.5
+
+
+# Limb parts that take their seen mirror's label; each forearm / calf with its hand / foot and the
+# part above it, for the long-sleeve / long-trouser rule.
+LIMB_PARTS = ("upper_arm_l", "upper_arm_r", "lower_arm_l", "lower_arm_r", "upper_leg_l", "upper_leg_r", "lower_leg_l", "lower_leg_r")
+LONG_RULES = (("lower_arm_l", "hand_l", "upper_arm_l", "upper"), ("lower_arm_r", "hand_r", "upper_arm_r", "upper"),
+              ("lower_leg_l", "foot_l", "upper_leg_l", "lower"), ("lower_leg_r", "foot_r", "upper_leg_r", "lower"))
+
+
+def _mirror_any(seen_labelled: np.ndarray, mirror, max_distance: float, reflections=None) -> np.ndarray:
+    """(R * R,) flat index of each texel's first seen 3D mirror (any label), -1 where none."""
+    from diffav.uv.mirror import REFLECTIONS
+
+    seen_f = seen_labelled.reshape(-1)
+    src = np.full(seen_f.size, -1, np.int64)
+    for k, name in enumerate(REFLECTIONS):
+        if reflections is not None and name not in reflections:
+            continue
+        idx = mirror.index[k]
+        m = np.maximum(idx, 0)
+        ok = (src < 0) & (idx >= 0) & (mirror.distance[k] <= max_distance) & seen_f[m]
+        src[ok] = idx[ok]
+    return src
+
+
+def guided_labels(network_labels, partial_labels, seen, ctx: UVContext, cfg: GuideConfig = GuideConfig(),
+                  positions=None) -> np.ndarray:
+    """The network's completed segmentation with the rules of the module docstring.
+
+    Args:
+        network_labels: (R, R) int the segmentation network's labels.
+        partial_labels: (R, R) int the photo's labels (0 where not seen or unlabelled).
+        seen: (R, R) bool texels the photo saw.
+        ctx: the body's UV context at R.
+        positions: (R, R, 3) rest-pose texel points (None: the default body's,
+            :func:`diffav.completion.prior.body_texel_positions`), for the distal thirds.
+
+    Returns:
+        (R, R) int64, background off the layout, never background on it.
+    """
+    from diffav.body.base import PART_NAMES
+    from diffav.data.textures import GARMENT_LABELS
+
+    layout = ctx.layout
+    lab = np.where(layout, np.asarray(network_labels), 0).astype(np.int64)
+    plab = np.asarray(partial_labels).astype(np.int64)
+    have = np.asarray(seen, bool) & layout & (plab > 0)
+    lab[have] = plab[have]
+    unseen = layout & ~have
+    flat, pflat = lab.reshape(-1), plab.reshape(-1)
+    parts = ctx.parts
+    pid = {n: PART_NAMES.index(n) for n in PART_NAMES}
+
+    # 2. limbs: the seen mirror's label, from the same segment of either limb (a mirror that lands
+    # across the elbow or the knee says nothing about where a sleeve ends)
+    src = _mirror_any(have, ctx.mirror, cfg.max_mirror_distance)
+    kind = np.array([n.rsplit("_", 1)[0] if n in LIMB_PARTS else "" for n in PART_NAMES])
+    pf = parts.reshape(-1)
+    limb = np.isin(pf, [pid[n] for n in LIMB_PARTS]) & unseen.reshape(-1) & (src >= 0)
+    limb &= kind[pf] == kind[pf[np.maximum(src, 0)]]
+    flat[limb] = pflat[src[limb]]
+
+    # 3. long sleeves / trousers reaching the wrist / ankle
+    if positions is None:
+        from diffav.completion.prior import body_texel_positions
+
+        positions = body_texel_positions(ctx.resolution)
+    pos = np.asarray(positions, np.float64)
+    skin = GARMENT_LABELS.index("skin")
+    for part, end, above, garment in LONG_RULES:
+        g = GARMENT_LABELS.index(garment)
+        on, tip = layout & (parts == pid[part]), layout & (parts == pid[end])
+        if not on.any() or not tip.any():
+            continue
+        d = np.linalg.norm(pos - pos[tip].mean(0), axis=-1)
+        distal = on & (d <= np.percentile(d[on], 100 / 3))
+        shown = distal & have
+        if shown.sum() >= 3 and (plab[shown] == g).mean() >= cfg.distal_share:
+            limb_texels = (on | (layout & (parts == pid[above]))) & unseen & (lab == skin)
+            lab[limb_texels] = g
+
+    # 4. the back of the head is hair
+    face, hair = GARMENT_LABELS.index("face"), GARMENT_LABELS.index("hair")
+    if (have & (plab == hair)).sum() >= cfg.min_seen:
+        fb = _mirror_any(have & (plab == face), ctx.mirror, cfg.max_mirror_distance, reflections=("front_back",))
+        back = (parts == pid["head"]).reshape(-1) & unseen.reshape(-1) & (flat == face) & (fb >= 0)
+        flat[back] = hair
+    lab[layout & (lab == 0)] = skin
+    return lab
+
+
+def _ramp(x: float, keep: float, drop: float) -> float:
+    """1 at or below ``keep``, 0 at or above ``drop``, linear between."""
+    return float(np.clip((drop - x) / max(drop - keep, 1e-9), 0.0, 1.0))
+
+
+def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContext, cfg: GuideConfig = GuideConfig(),
+                   details: dict | None = None) -> np.ndarray:
+    """The network's texture held to the photo's garment colours and the structural prior (see the
+    module docstring).
+
+    Args:
+        network_texture: (R, R, 3) float sRGB in [0, 1], the texture network's output.
+        partial_texture: (R, R, 3) float sRGB, the photo's colours (read where seen).
+        seen: (R, R) bool texels the photo saw.
+        labels: (R, R) int completed labels (:func:`guided_labels`).
+        ctx: the body's UV context at R.
+        details: when a dict, filled per label name with the network's drift ("delta_e",
+            "spread") and its weight "w".
+
+    Returns:
+        (R, R, 3) float32 in [0, 1]: seen layout texels the photo's, unseen ones guided, off the
+        layout the network's.
+    """
+    from skimage.color import lab2rgb, rgb2lab
+
+    from diffav.completion.consistency import SPREAD_PERCENTILE, _chroma_p90
+    from diffav.completion.prior import structural_prior
+    from diffav.data.textures import GARMENT_LABELS
+
+    net = np.clip(np.asarray(network_texture, np.float32), 0, 1)
+    part = np.clip(np.asarray(partial_texture, np.float32), 0, 1)
+    seen = np.asarray(seen, bool) & ctx.layout
+    seg = np.asarray(labels).astype(np.int64)
+    prior = structural_prior(part, seen, seg, ctx.mirror, ctx.layout)
+    L_net, L_part, L_prior = (rgb2lab(x.astype(np.float64)) for x in (net, part, prior))
+    out = L_prior.copy()
+    out[~ctx.layout] = L_net[~ctx.layout]
+    unseen = ctx.layout & ~seen
+    for label in np.unique(seg[unseen]):
+        u, s = unseen & (seg == label), seen & (seg == label)
+        if s.sum() < cfg.min_seen:
+            out[u] = L_net[u]
+            continue
+        ms, mn = np.median(L_part[s], 0), np.median(L_net[u], 0)
+        cs = _chroma_p90(L_part[s][:, 1:], ms[1:])
+        drift = float(np.linalg.norm(ms - mn))
+        spread = _chroma_p90(L_net[u][:, 1:], mn[1:]) / cs
+        shifted = L_net[u] + (ms - mn)
+        dev = shifted[:, 1:] - ms[1:]
+        cn = max(float(np.percentile(np.linalg.norm(dev, axis=1), SPREAD_PERCENTILE)), 1e-6)
+        shifted[:, 1:] = ms[1:] + dev * min(1.0, cs / cn)
+        w = min(_ramp(drift, cfg.keep_delta_e, cfg.drop_delta_e), _ramp(spread, cfg.keep_spread, cfg.drop_spread))
+        out[u] = w * shifted + (1.0 - w) * L_prior[u]
+        if details is not None:
+            name = GARMENT_LABELS[label] if label < len(GARMENT_LABELS) else str(label)
+            details[name] = {"delta_e": drift, "spread": spread, "w": w}
+    rgb = np.clip(lab2rgb(out), 0, 1).astype(np.float32)
+    rgb[seen] = part[seen]
+    return rgb
+
+
+def guided_completion(network_texture, network_labels, partial_texture, partial_labels, seen, ctx: UVContext,
+                      cfg: GuideConfig = GuideConfig(), details: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Labels then texture: (R, R, 3) / (R, R) network outputs and photo maps -> (texture (R, R, 3)
+    float32, labels (R, R) int64)."""
+    seg = guided_labels(network_labels, partial_labels, seen, ctx, cfg)
+    return guided_texture(network_texture, partial_texture, seen, seg, ctx, cfg, details), seg

@@ -1,0 +1,126 @@
+"""--completion guided: the networks held to the photo's garments (diffav.completion.guided), on the
+default body's UV layout at 64² with hand-made "network outputs" that are wrong in known ways."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+R = 64
+
+
+@pytest.fixture(scope="module")
+def ctx():
+    from diffav.completion.context import body_context
+
+    return body_context(R)
+
+
+def _part(ctx, name):
+    from diffav.body.base import PART_NAMES
+
+    return ctx.layout & (ctx.parts == PART_NAMES.index(name))
+
+
+def _label(name):
+    from diffav.data.textures import GARMENT_LABELS
+
+    return GARMENT_LABELS.index(name)
+
+
+def _front(ctx):
+    """A frontal photo's seen texels: those whose front/back mirror exists and which face +Z."""
+    from diffav.completion.prior import body_texel_positions
+
+    pos = body_texel_positions(R)
+    return ctx.layout & (pos[..., 2] > 0.02)
+
+
+def test_a_drifting_network_is_held_to_the_seen_garment_colour(ctx):
+    """One solid grey garment everywhere: the network paints its unseen texels pink with rainbow
+    noise. Guided, the unseen texels come back to the grey within a few ΔE and no more varied than
+    the photo; the seen texels stay the photo's exactly."""
+    from diffav.completion.consistency import garment_consistency
+    from diffav.completion.guided import guided_texture
+
+    rng = np.random.default_rng(0)
+    seen = _front(ctx)
+    seg = np.where(ctx.layout, _label("upper"), 0)
+    grey = np.array([0.55, 0.55, 0.57], np.float32)
+    partial = np.where(seen[..., None], grey + rng.normal(0, 0.01, (R, R, 3)), 0).astype(np.float32)
+    net = np.clip(np.array([0.9, 0.6, 0.75]) + rng.uniform(-0.3, 0.3, (R, R, 3)), 0, 1).astype(np.float32)
+    details = {}
+    out = guided_texture(net, partial, seen, seg, ctx, details=details)
+    np.testing.assert_array_equal(out[seen], partial[seen])
+    before = garment_consistency(np.where(seen[..., None], partial, net), seg, seen, ctx.layout)["labels"]["upper"]
+    after = garment_consistency(out, seg, seen, ctx.layout)["labels"]["upper"]
+    assert before["delta_e"] > 15 and before["spread"] > 3  # the input is as bad as the real photos' backs
+    assert after["delta_e"] < 3 and after["spread"] < 1.5, after
+    assert details["upper"]["w"] == 0.0  # that far off, the prior decides
+
+
+def test_an_agreeing_network_keeps_its_structure(ctx):
+    """A network whose colours agree with the photo (the same hue and chroma, lightness stripes,
+    brighter overall as albedo is) keeps its pattern: only its median moves to the photo's."""
+    from skimage.color import lab2rgb, rgb2lab
+
+    from diffav.completion.guided import guided_texture
+
+    seen = _front(ctx)
+    seg = np.where(ctx.layout, _label("upper"), 0)
+    blue = np.array([0.25, 0.35, 0.6], np.float32)
+    partial = np.where(seen[..., None], blue, 0).astype(np.float32)
+    stripes = (np.arange(R)[:, None] // 4 % 2 == 0) * np.ones((1, R))
+    lab = np.broadcast_to(rgb2lab(blue[None, None].astype(np.float64)), (R, R, 3)).copy()
+    lab[..., 0] += 6 + 10 * stripes
+    net = np.clip(lab2rgb(lab), 0, 1).astype(np.float32)
+    details = {}
+    out = guided_texture(net, partial, seen, seg, ctx, details=details)
+    assert details["upper"]["w"] == 1.0
+    unseen = ctx.layout & ~seen
+    on, off = unseen & (stripes > 0), unseen & (stripes == 0)
+    # the stripes survive (the prior alone would have copied the solid front)
+    assert out[on].mean() - out[off].mean() > 0.02
+    # and the brightness came down towards the photo's
+    assert abs(np.median(out[unseen].mean(-1)) - blue.mean()) < abs(np.median(net[unseen].mean(-1)) - blue.mean())
+
+
+def test_long_sleeves_reaching_the_wrist_stay_long(ctx):
+    from diffav.completion.guided import guided_labels
+
+    seen = _front(ctx)
+    truth = np.where(ctx.layout, _label("upper"), 0)
+    for hand in ("hand_l", "hand_r"):
+        truth[_part(ctx, hand)] = _label("skin")
+    partial = np.where(seen, truth, 0)
+    net = truth.copy()
+    forearm = _part(ctx, "lower_arm_l") | _part(ctx, "lower_arm_r")
+    net[forearm & ~seen] = _label("skin")  # the network cut the sleeves at the elbow at the back
+    lab = guided_labels(net, partial, seen, ctx)
+    assert (lab[forearm] == _label("upper")).mean() > 0.99
+    # short sleeves: the photo shows bare forearms; the network's skin stays
+    short = truth.copy()
+    short[forearm] = _label("skin")
+    lab = guided_labels(short, np.where(seen, short, 0), seen, ctx)
+    assert (lab[forearm] == _label("skin")).all()
+
+
+def test_the_back_of_the_head_is_hair_not_face(ctx):
+    from diffav.completion.guided import guided_labels
+
+    seen = _front(ctx)
+    head = _part(ctx, "head")
+    truth = np.where(ctx.layout, _label("upper"), 0)
+    truth[head] = np.where(seen[head], _label("face"), _label("hair"))
+    # the photo sees a face and, at the top of the head, some hair
+    from diffav.completion.prior import body_texel_positions
+
+    top = head & (body_texel_positions(R)[..., 1] > np.percentile(body_texel_positions(R)[..., 1][head], 85))
+    truth[top] = _label("hair")
+    partial = np.where(seen, truth, 0)
+    net = truth.copy()
+    net[head & ~seen] = _label("face")  # the network paints a face on the back
+    lab = guided_labels(net, partial, seen, ctx)
+    back = head & ~seen
+    assert (lab[back] == _label("hair")).mean() > 0.8
+    assert (lab[head & seen] == partial[head & seen]).all()
