@@ -39,6 +39,7 @@ demo: setup
 	$(VENV)/bin/diffav demo --out $(OUT)
 
 test: setup
+	$(VENV)/bin/lint-imports
 	$(PY) -m pytest -q tests
 
 bench: setup

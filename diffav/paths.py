@@ -1,6 +1,7 @@
 """Every asset path diffav uses resolves here. Environment overrides:
 
-- ``DIFFAV_SCENES_DIR``: folder of scene presets (default: ``scenes/`` at the repository root).
+- ``DIFFAV_SCENES_DIR``: folder of scene presets (default: ``diffav/assets/scenes/``, package data,
+  so an installed wheel has them too).
 """
 
 from __future__ import annotations
@@ -11,8 +12,12 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
+PACKAGE_DIR = Path(__file__).resolve().parent
+
+
 def scenes_dir() -> Path:
-    return Path(os.environ.get("DIFFAV_SCENES_DIR", REPO_ROOT / "scenes"))
+    """Folder of the scene presets (``NAME.json``)."""
+    return Path(os.environ.get("DIFFAV_SCENES_DIR", PACKAGE_DIR / "assets" / "scenes"))
 
 
 def anny_data_dir() -> Path:

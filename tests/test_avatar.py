@@ -232,7 +232,7 @@ def test_ground_truth_maps_reproduce_the_photo(body, backend):
     of pose, shape, offsets, texture orientation or colour space between photo and avatar."""
     import cv2
 
-    from diffav.avatar.demo import DemoSettings, render_photo, synthetic_subject
+    from diffav.demo import DemoSettings, render_photo, synthetic_subject
     from diffav.avatar.rerender import rerender_check
 
     cfg = DemoSettings(res=128, spp=4, gt_uv_res=128, scan_texture_res=256)
@@ -262,7 +262,7 @@ def test_turned_cameras_orbit_and_ignore_the_depth_size_ambiguity():
     (same sense, same framing); and a scene scaled about the photo camera's centre, seen from a
     camera turned about the scaled pivot, projects exactly as the original does: what lets the
     demo compare an avatar at the wrong depth with the truth from the side."""
-    from diffav.avatar.demo import turned_camera
+    from diffav.demo import turned_camera
     from diffav.render.camera import RigConfig, orbit_camera
 
     rig = RigConfig(target=(0.1, 0.9, -0.05), subject_height=1.7, elevation=0.1, fov_x_deg=40.0)
@@ -286,7 +286,7 @@ def test_turned_cameras_orbit_and_ignore_the_depth_size_ambiguity():
 def test_oracle_keypoints_read_back_as_a_users_would(tmp_path):
     """The oracle's keypoint file is an OpenPose BODY_25 person: the photo job's reader gets all
     23 keypoints back, feet included."""
-    from diffav.avatar.demo import body25_json
+    from diffav.demo import body25_json
     from diffav.photo.inputs import Photo, load_keypoints
 
     kp = np.concatenate([np.random.default_rng(3).uniform(5, 180, (23, 2)), np.ones((23, 1))], 1)
@@ -312,9 +312,9 @@ def test_demo_runs_as_a_user_with_no_ground_truth_input(tiny_models, tmp_path, b
     grades the result."""
     import trimesh
 
-    from diffav.avatar.demo import STAGES, DemoSettings, format_summary, run_demo
+    from diffav.demo import STAGES, DemoSettings, format_summary, run_demo
     from diffav.io.images import read_image
-    from diffav.photo.parser import shipped_parser_path
+    from diffav.nn.parser import shipped_parser_path
 
     out = tmp_path / "demo"
     report = run_demo(DemoSettings(out=str(out), models=str(tiny_models), seed=0, index=1, **FAST_DEMO))
@@ -348,7 +348,7 @@ def test_demo_runs_as_a_user_with_no_ground_truth_input(tiny_models, tmp_path, b
 @pytest.mark.usefixtures("one_torch_thread")
 def test_oracle_demo_is_labelled_and_goes_through_the_photo_job(tiny_models, tmp_path, backend):
     """--oracle gives the same job the truth as a user's annotation files, and says so."""
-    from diffav.avatar.demo import DemoSettings, format_summary, run_demo
+    from diffav.demo import DemoSettings, format_summary, run_demo
     from diffav.io.images import read_label_map
 
     out = tmp_path / "oracle"
@@ -390,7 +390,7 @@ def test_demo_without_mediapipe_says_so_on_one_line_before_writing(tmp_path, cap
 
 
 def test_demo_settings_are_checked():
-    from diffav.avatar.demo import DemoSettings, run_demo
+    from diffav.demo import DemoSettings, run_demo
 
     for bad in ({"res": 0}, {"res": 128}, {"spp": -1}, {"seed": -1}, {"turntable_res": 1.5}, {"keypoint_iters": -1}):
         with pytest.raises(InputError):

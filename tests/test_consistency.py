@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from diffav.completion.consistency import SPREAD_FLOOR, garment_consistency
-from diffav.data.textures import GARMENT_LABELS
+from diffav.core.labels import GARMENT_LABELS
 
 R = 64
 UPPER, LOWER, SKIN, HAIR = (GARMENT_LABELS.index(n) for n in ("upper", "lower", "skin", "hair"))

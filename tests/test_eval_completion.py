@@ -23,7 +23,7 @@ def toy_context(layout: np.ndarray | None = None, parts: np.ndarray | None = Non
     """An R x R context: layout columns 1..R-2 (gutter at the sides), parts by image half, and
     left/right mirror c <-> R-1-c (no front/back mirror)."""
     from diffav.completion.context import UVContext
-    from diffav.data.textures import GARMENT_LABELS
+    from diffav.core.labels import GARMENT_LABELS
     from diffav.uv.mirror import MirrorMaps
     from diffav.uv.parts import label_colors
 

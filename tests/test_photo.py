@@ -333,11 +333,12 @@ def test_avatar_command_end_to_end_with_refinement(synth, tiny_models, tmp_path)
     assert set(rep["timings_s"]) >= {"fit", "partial maps", "completion", "export", "animations", "total"}
 
 
-@pytest.mark.parametrize("method", ["model", "mirror", "telea", "mean-part", "prior"])
+@pytest.mark.parametrize("method", ["model", "guided", "mirror", "telea", "mean-part", "prior"])
 def test_every_completion_option_completes_the_photo_partial(synth, fitted, body, tiny_models, method):
     """--completion on the fitted photo's partial maps: every texel of the layout is filled, a
     baseline keeps the photo's seen texels as they are, and the displacement comes from the
     network on the segmentation chosen."""
+    from diffav.completion.guided import apply_gain
     from diffav.completion.model import Completer
     from diffav.photo.partial import photo_partial_maps
     from diffav.photo.pipeline import complete_maps
@@ -355,7 +356,8 @@ def test_every_completion_option_completes_the_photo_partial(synth, fitted, body
     assert np.isfinite(tex).all() and 0 <= tex.min() and tex.max() <= 1
     if method != "model":
         seen = partial.visibility & ctx.layout
-        assert np.abs(tex[:, seen] - partial.texture[seen].T).max() < 1e-5
+        photo = partial.texture if c.photo_gain is None else apply_gain(partial.texture, c.photo_gain)  # guided: the photo's exposure corrected
+        assert np.abs(tex[:, seen] - photo[seen].T).max() < 1e-5
         # Unseen texels are filled by the baseline, not left at the partial map's zeros.
         unseen = ctx.layout & ~partial.visibility
         assert (tex[:, unseen].sum(0) > 0.05).mean() > 0.95
@@ -419,7 +421,7 @@ def test_pose_and_reshape_options_checked_first(tmp_path, body):
 
 
 def test_anny_shipped_t_pose_raises_the_arms(body):
-    from diffav.photo.animate import load_pose_frames, shipped_poses
+    from diffav.anim.pose import load_pose_frames, shipped_poses
 
     assert "t-pose" in shipped_poses()
     pose = load_pose_frames("t-pose", body)[0]
@@ -434,7 +436,7 @@ def test_anny_shipped_t_pose_raises_the_arms(body):
 
 
 def test_parser_trains_saves_and_parses(synth, tmp_path):
-    from diffav.photo.parser import GarmentParser
+    from diffav.nn.parser import GarmentParser
 
     sys.path.insert(0, str(ROOT / "train"))
     import train_parser
@@ -460,7 +462,7 @@ def test_parser_trains_saves_and_parses(synth, tmp_path):
 
 def test_shipped_parser_labels_synthetic_photo(synth):
     """The shipped parser on a synthetic photo it has not seen: most person pixels right."""
-    from diffav.photo.parser import GarmentParser, miou, shipped_parser_path
+    from diffav.nn.parser import GarmentParser, miou, shipped_parser_path
 
     # The parser ships in the package: a missing one is a broken install, not a skip.
     assert shipped_parser_path().is_file(), f"no shipped garment parser at {shipped_parser_path()}"

@@ -117,7 +117,7 @@ def solid_subject(body):
 
 @pytest.mark.parametrize("garment", ["upper", "lower"])
 def test_prior_paints_a_solid_garment_its_colour(solid_subject, garment):
-    from diffav.data.textures import GARMENT_LABELS
+    from diffav.core.labels import GARMENT_LABELS
 
     subj, ctx, seen = solid_subject
     spec = subj.outfit[garment]["texture"]
@@ -138,7 +138,7 @@ def test_prior_paints_a_solid_garment_its_colour(solid_subject, garment):
 def tiny_context():
     """A hand-made 8x8 UVContext: the toy's layout and mirror, two body parts (left, right)."""
     from diffav.completion.context import UVContext
-    from diffav.data.textures import GARMENT_LABELS
+    from diffav.core.labels import GARMENT_LABELS
     from diffav.uv.parts import label_colors
 
     _, _, _, layout, maps = toy()

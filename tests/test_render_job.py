@@ -489,7 +489,7 @@ def test_write_animation_rejects_unknown_suffix(tmp_path):
 
 
 def test_default_body_parts_and_segmentation(tmp_path):
-    from diffav.data.textures import GARMENT_LABELS
+    from diffav.core.labels import GARMENT_LABELS
 
     out = tmp_path / "body"
     s = run_render(RenderJobConfig(mesh=None, out=str(out), views=2, res=48, spp=4,

@@ -103,8 +103,8 @@ def test_shipped_files_resolve_inside_the_package_and_load():
 
     import diffav
     from diffav.completion.model import FORMAT, StageModel, shipped_models_dir
-    from diffav.photo.parser import FORMAT as PARSER_FORMAT
-    from diffav.photo.parser import GarmentParser, shipped_parser_path
+    from diffav.nn.parser import FORMAT as PARSER_FORMAT
+    from diffav.nn.parser import GarmentParser, shipped_parser_path
 
     pkg = Path(diffav.__file__).resolve().parent
     assert shipped_models_dir().resolve() == package_models().resolve()
@@ -192,7 +192,7 @@ def test_shipped_parser_matches_its_reported_miou(held_out):
     """The shipped garment parser on the held-out views (rendered as its test views were, by
     ``diffav dataset build``), scored by train/train_parser.py's own evaluation: its pooled mIoU
     is near the figure in its metadata (0.820 on 200 views; measured 0.840 on these 12)."""
-    from diffav.photo.parser import GarmentParser, shipped_parser_path
+    from diffav.nn.parser import GarmentParser, shipped_parser_path
 
     sys.path.insert(0, str(ROOT / "train"))
     import train_parser

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from diffav.data.synth.writer import FILES
-from diffav.data.textures import GARMENT_LABELS
+from diffav.core.labels import GARMENT_LABELS
 
 UV, TEX, SEED = 128, 256, 7
 COMPARED = ("scan.obj", "scan.png", "scan_face_labels.npy", "gt_texture.png", "gt_segmentation.png", "registration.npz")

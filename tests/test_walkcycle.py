@@ -1,4 +1,4 @@
-"""Anny's shipped MPFB2 walk cycle (diffav.photo.walkcycle): reading it, its IK checked by
+"""Anny's shipped MPFB2 walk cycle (diffav.anim.walkcycle): reading it, its IK checked by
 Anny's own forward kinematics, its gait, its loop, and the ``--repose walk`` hook."""
 
 from __future__ import annotations
@@ -27,14 +27,14 @@ def anny_bone_heads(body, poses: np.ndarray, shape=None) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def walk(body):
-    from diffav.photo.walkcycle import walk_cycle_frames
+    from diffav.anim.walkcycle import walk_cycle_frames
 
     wf = walk_cycle_frames(body, 16)
     return wf, anny_bone_heads(body, wf.poses)
 
 
 def test_shipped_cycle_is_found_and_read():
-    from diffav.photo.walkcycle import read_walk_cycle, shipped_walk_cycles
+    from diffav.anim.walkcycle import read_walk_cycle, shipped_walk_cycles
 
     assert CYCLE in shipped_walk_cycles()
     wc = read_walk_cycle(CYCLE)
@@ -60,7 +60,7 @@ EULER_BY_HAND = [
 
 @pytest.mark.parametrize("degrees, expected", EULER_BY_HAND)
 def test_blender_euler_xyz_matches_rotations_worked_by_hand(degrees, expected):
-    from diffav.photo.animate import blender_euler_xyz
+    from diffav.anim.pose import blender_euler_xyz
 
     np.testing.assert_allclose(blender_euler_xyz(np.radians(degrees)), expected, atol=1e-12)
 
@@ -69,7 +69,7 @@ def test_mpfb_pose_uses_blenders_euler_order(body):
     """An MPFB2 pose's Euler angles, through mpfb_pose, become B R B^T with R worked by hand."""
     import roma
 
-    from diffav.photo.animate import mpfb_pose
+    from diffav.anim.pose import mpfb_pose
 
     ix = body.bone_names.index("head")
     with torch.no_grad():
@@ -83,7 +83,7 @@ def test_mpfb_pose_uses_blenders_euler_order(body):
 
 
 def test_poses_are_finite_and_keep_the_global_orientation(body, walk):
-    from diffav.photo.walkcycle import walk_cycle_frames
+    from diffav.anim.walkcycle import walk_cycle_frames
 
     wf, _ = walk
     assert wf.poses.shape == (16, body.num_joints, 3) and wf.poses.dtype == np.float32
@@ -116,7 +116,7 @@ def test_ankles_and_wrists_reach_their_targets_in_annys_own_kinematics(body, wal
 
 
 def test_another_shape_reaches_its_targets(body):
-    from diffav.photo.walkcycle import walk_cycle_frames
+    from diffav.anim.walkcycle import walk_cycle_frames
 
     shape = np.array([0.0, 0.3, 0.5, 0.8, 0.9, 0.2], np.float32)  # a tall, heavy man
     wf = walk_cycle_frames(body, 6, shape=shape)
@@ -139,7 +139,7 @@ def test_feet_alternate(body, walk):
 
 
 def test_cycle_is_periodic(body, walk):
-    from diffav.photo.walkcycle import walk_cycle_frames
+    from diffav.anim.walkcycle import walk_cycle_frames
 
     wf = walk_cycle_frames(body, 9, endpoint=True)
     heads = anny_bone_heads(body, wf.poses)
@@ -170,7 +170,7 @@ def test_knees_bend_forward_and_elbows_back(body, walk):
 def test_bad_walk_cycle_files(tmp_path):
     import re
 
-    from diffav.photo.walkcycle import read_walk_cycle, shipped_walk_cycles
+    from diffav.anim.walkcycle import read_walk_cycle, shipped_walk_cycles
 
     bad = tmp_path / "walk.json"
     bad.write_text('{"animation_data": {"root": ')
@@ -213,7 +213,7 @@ def _repose_walk(body, monkeypatch, tmp_path):
 
 def test_repose_walk_plays_the_shipped_cycle(body, monkeypatch, tmp_path):
     from diffav.photo.animate import REPOSE_FRAMES
-    from diffav.photo.walkcycle import walk_poses
+    from diffav.anim.walkcycle import walk_poses
 
     poses, pose = _repose_walk(body, monkeypatch, tmp_path)
     assert poses.shape == (REPOSE_FRAMES, body.num_joints, 3)
@@ -222,9 +222,9 @@ def test_repose_walk_plays_the_shipped_cycle(body, monkeypatch, tmp_path):
 
 
 def test_repose_walk_falls_back_to_the_procedural_walk(body, monkeypatch, tmp_path):
-    import diffav.photo.walkcycle
-    from diffav.photo.animate import walk_cycle
+    import diffav.anim.walkcycle
+    from diffav.anim.pose import walk_cycle
 
-    monkeypatch.setattr(diffav.photo.walkcycle, "shipped_walk_cycles", dict)
+    monkeypatch.setattr(diffav.anim.walkcycle, "shipped_walk_cycles", dict)
     poses, pose = _repose_walk(body, monkeypatch, tmp_path)
     np.testing.assert_allclose(poses, walk_cycle(body, pose), atol=1e-6)

@@ -1,4 +1,4 @@
-"""Train the garment parser (:mod:`diffav.photo.parser`) on synthetic renders.
+"""Train the garment parser (:mod:`diffav.nn.parser`) on synthetic renders.
 
 The views of a built dataset (``diffav dataset build``: ``subjects/*/frontal/*/`` with
 ``rgb.png``, ``mask.png`` and ``segmentation.png``, the exact garment label of every pixel)
@@ -53,7 +53,7 @@ def precrop(folders: list[Path]) -> dict[str, np.ndarray]:
     the random crops can zoom out)."""
     import cv2
 
-    from diffav.photo.parser import crop_box, crop_person
+    from diffav.nn.parser import crop_box, crop_person
 
     rgb, mask, lab = [], [], []
     for f in folders:
@@ -118,8 +118,8 @@ def batch(data: dict, idx: np.ndarray, size: int, rng: np.random.Generator) -> t
 def evaluate(parser, folders: list[Path]) -> dict:
     """Mean IoU over the garment classes of held-out views, parsed as photos are (each class's
     intersection and union summed over all views' person pixels), and the mean of per-view mIoUs."""
-    from diffav.data.textures import GARMENT_LABELS
-    from diffav.photo.parser import miou
+    from diffav.core.labels import GARMENT_LABELS
+    from diffav.nn.parser import miou
 
     inter = np.zeros(len(GARMENT_LABELS))
     union = np.zeros(len(GARMENT_LABELS))
@@ -140,7 +140,7 @@ def evaluate(parser, folders: list[Path]) -> dict:
 
 
 def train(args) -> dict:
-    from diffav.photo.parser import GarmentParser, ParserConfig, ParserNet
+    from diffav.nn.parser import GarmentParser, ParserConfig, ParserNet
 
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(args.seed)

@@ -1,6 +1,6 @@
 """Avatars from completed UV maps: assembly on the body (:mod:`~diffav.avatar.assemble`), GLB and
 OBJ export (:mod:`~diffav.avatar.export`), re-render checks against the photo and the ground truth
-(:mod:`~diffav.avatar.rerender`), and the photo -> avatar demo job (:mod:`~diffav.avatar.demo`).
+(:mod:`~diffav.avatar.rerender`). The photo -> avatar demo job is :mod:`diffav.demo`, above the photo job.
 
 Imports are light: Mitsuba, trimesh and the body model load when a function needs them.
 """

@@ -31,7 +31,7 @@ class Avatar:
         offsets: (V, 3) float32 rest-pose clothing offsets decoded from the displacement, metres.
         faces: (F, 3) int64 vertex indices. uv: (U, 2) float32, v up. uv_faces: (F, 3) into ``uv``.
         texture: (T, T, 3) float32 sRGB in [0, 1], row 0 at v = 1 (the export texture).
-        segmentation: (R, R) int32 garment labels (:data:`diffav.data.textures.GARMENT_LABELS`).
+        segmentation: (R, R) int32 garment labels (:data:`diffav.core.labels.GARMENT_LABELS`).
         displacement: (R, R, 3) float32 (tangent, bitangent, normal) offsets, metres, gutters filled.
         shape: (S,) float32 body shape the avatar was built on. pose: (J, 3) float32 axis-angle.
         face_parts: (F,) int64 body part per face (:data:`diffav.body.PART_NAMES`).

@@ -30,11 +30,12 @@ from diffav.body.base import (
     BodyOutput,
     batch_size_of,
 )
+from diffav.core.geometry import Z_UP_TO_Y_UP
 
 log = logging.getLogger(__name__)
 
-# Anny (x, y, z) -> diffav (x, z, -y): a proper rotation (-90 degrees about X).
-ANNY_TO_WORLD = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]], dtype=torch.float64)
+# Anny is Z-up: Anny (x, y, z) -> diffav (x, z, -y).
+ANNY_TO_WORLD = torch.from_numpy(Z_UP_TO_Y_UP)
 
 PHENOTYPES = ("gender", "age", "muscle", "weight", "height", "proportions")
 

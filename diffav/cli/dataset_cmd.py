@@ -75,12 +75,12 @@ def build_options(cfg: DatasetBuildConfig, **overrides):
 
 def run_dataset_build(cfg: DatasetBuildConfig, **overrides) -> dict:
     """Build (or resume) the dataset; returns the summary (see
-    :func:`diffav.data.dataset.builder.build_dataset`). Options are checked before any work.
+    :func:`diffav.data.dataset.run.build_dataset`). Options are checked before any work.
 
     Raises:
         InputError: a bad option, a missing or empty scan folder, an unwritable output folder.
     """
-    from diffav.data.dataset.builder import build_dataset
+    from diffav.data.dataset.run import build_dataset
 
     build, run = build_options(cfg, **overrides)
     return build_dataset(cfg.scans, cfg.out, build, run)
@@ -88,7 +88,7 @@ def run_dataset_build(cfg: DatasetBuildConfig, **overrides) -> dict:
 
 def dataset_build_command(cfg: DatasetBuildConfig) -> int:
     """Run the build and print the summary. Exit code 1 when a subject failed, else 0."""
-    from diffav.data.dataset.builder import format_summary
+    from diffav.data.dataset.run import format_summary
 
     summary = run_dataset_build(cfg)
     print(format_summary(summary))

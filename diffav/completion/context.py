@@ -9,7 +9,7 @@ from functools import lru_cache
 import numpy as np
 import torch
 
-from diffav.data.textures import GARMENT_LABELS
+from diffav.core.labels import GARMENT_LABELS
 from diffav.uv.mirror import MirrorMaps, reflection_maps
 from diffav.uv.parts import label_colors
 
@@ -22,7 +22,7 @@ class UVContext:
         parts: (R, R) int64 body-part id per texel (:data:`diffav.body.base.PART_NAMES`), 0 off the layout.
         mirror: 3D front/back and left/right mirror texels (:mod:`diffav.uv.mirror`).
         palette: (L, 3) float32 garment label colours in [0, 1], row 0 background (black).
-        labels: garment label names, :data:`diffav.data.textures.GARMENT_LABELS`.
+        labels: garment label names, :data:`diffav.core.labels.GARMENT_LABELS`.
         nearest: (R * R,) int64 flat index of the nearest layout texel (itself on the layout):
             fills the gutter so bilinear lookups at island borders read body colours.
     """

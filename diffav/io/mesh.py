@@ -9,7 +9,7 @@ import numpy as np
 
 from diffav.errors import InputError
 from diffav.io.images import read_image, srgb_to_linear
-from diffav.render.mesh import RenderMesh
+from diffav.core.mesh import RenderMesh
 
 log = logging.getLogger(__name__)
 

@@ -137,14 +137,8 @@ def ms_ssim(
     return ms_ssim_scales(pred, target, data_range, weights, win_size, sigma)
 
 
-def ms_ssim_scales(
-    pred: torch.Tensor,
-    target: torch.Tensor,
-    data_range: float = 1.0,
-    weights: Sequence[float] = MS_SSIM_WEIGHTS,
-    win_size: int = 11,
-    sigma: float = 1.5,
-) -> torch.Tensor:
+def ms_ssim_scales(pred: torch.Tensor, target: torch.Tensor, data_range: float = 1.0,
+                   weights: Sequence[float] = MS_SSIM_WEIGHTS, win_size: int = 11, sigma: float = 1.5) -> torch.Tensor:
     """:func:`ms_ssim` at any size, written out: (B, C, H, W), (B, C, H, W) -> (B,)."""
     side = min(pred.shape[-2:])
     if side < win_size:

@@ -1,5 +1,5 @@
 """The avatar in motion: a turntable, reposing (into a pose file, one of Anny's shipped poses, or
-Anny's shipped walk cycle through :mod:`diffav.photo.walkcycle`) and reshaping (phenotype
+Anny's shipped walk cycle through :mod:`diffav.anim.walkcycle`) and reshaping (phenotype
 changes), each a short GIF or MP4.
 
 Reposing and reshaping go through the body model: the avatar's clothing offsets live in the rest
@@ -16,9 +16,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from diffav.anim.pose import (  # noqa: F401  (re-exports: the pose files are the body's, see diffav.anim)
+    REPOSE_FRAMES,
+    blender_euler_xyz,
+    load_pose_frames,
+    mpfb_pose,
+    shipped_poses,
+    walk_cycle,
+)
 from diffav.errors import InputError
 
-REPOSE_FRAMES = 16
 RESHAPE_FRAMES = 16
 
 
@@ -46,99 +53,6 @@ def parse_reshape(spec: str) -> dict[str, float]:
     return out
 
 
-def shipped_poses() -> dict[str, Path]:
-    """Anny's shipped MPFB2 poses by name (``t-pose``, ...), from its ``default_fk`` rig."""
-    from diffav.photo.walkcycle import anny_mpfb_dir
-
-    data = anny_mpfb_dir()
-    if data is None:
-        return {}
-    return {p.stem: p for p in sorted((data / "poses" / "default_fk").glob("*.json"))}
-
-
-def blender_euler_xyz(e) -> np.ndarray:
-    """(3, 3) rotation of a Blender ``rotation_euler`` in mode 'XYZ' (what MPFB2 poses and walk
-    cycles store): X first, then Y, then Z, each about the fixed (parent) axes, so R = Rz Ry Rx.
-    That is roma's extrinsic ``"xyz"``; roma's ``"XYZ"`` is intrinsic and gives Rx Ry Rz instead."""
-    x, y, z = (float(a) for a in e)
-    cx, sx, cy, sy, cz, sz = math.cos(x), math.sin(x), math.cos(y), math.sin(y), math.cos(z), math.sin(z)
-    Rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
-    Ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
-    Rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
-    return Rz @ Ry @ Rx
-
-
-def mpfb_pose(body, bone_rotations: dict, shape=None) -> np.ndarray:
-    """(J, 3) Anny pose from an MPFB2 pose's ``bone_rotations`` (Blender Euler XYZ in each bone's
-    own rest frame, radians; see :func:`blender_euler_xyz`): each becomes B R B^T in Anny's
-    world-aligned "local-ref" axes, B the bone's rest orientation for ``shape``."""
-    import roma
-
-    phen = torch.as_tensor(shape if shape is not None else body.default_shape(1)[0], dtype=body.dtype).reshape(1, -1)
-    with torch.no_grad():
-        bones = body.rest_model(phen)["rest_bone_poses"][0, :, :3, :3].double()
-    index = {n: i for i, n in enumerate(body.bone_names)}
-    pose = np.zeros((body.num_joints, 3), np.float32)
-    for name, euler in bone_rotations.items():
-        if name not in index:
-            continue
-        B = bones[index[name]]
-        R = B @ torch.from_numpy(blender_euler_xyz(euler)) @ B.T
-        pose[index[name]] = roma.rotmat_to_rotvec(R).float().numpy()
-    return pose
-
-
-def load_pose_frames(path: str | Path, body, shape=None) -> np.ndarray:
-    """(N, J, 3) poses from a JSON with ``pose`` (one pose, e.g. a ``fit.json``), ``frames`` (a
-    list of them), both Anny axis-angle per bone, or an MPFB2 pose (``bone_rotations``); or the
-    name of one of Anny's shipped poses (:func:`shipped_poses`). ``body`` None only checks the file."""
-    poses = shipped_poses()
-    path = poses.get(str(path), Path(path))
-    from diffav.io.jsonfile import read_json
-
-    d = read_json(path, "pose", f" (or give a shipped pose: {', '.join(poses) or 'none found'}, or 'walk')")
-    if isinstance(d, dict) and isinstance(d.get("bone_rotations"), dict):
-        if body is None:
-            return np.zeros((1, 0, 3), np.float32)
-        try:
-            return mpfb_pose(body, d["bone_rotations"], shape)[None]
-        except (TypeError, ValueError, RuntimeError) as exc:
-            raise InputError(f"{path}: bad MPFB2 bone rotations ({exc})") from None
-    frames = d.get("frames") if isinstance(d, dict) else None
-    if frames is None and isinstance(d, dict) and "pose" in d:
-        frames = [d["pose"]]
-    if frames is None:
-        raise InputError(f"{path}: a pose JSON needs 'pose' (J x 3 axis-angle, as in fit.json), 'frames' (a list of them) or "
-                         "'bone_rotations' (MPFB2)")
-    try:
-        a = np.asarray(frames, np.float32)
-    except (TypeError, ValueError):
-        raise InputError(f"{path}: poses must be lists of (x, y, z) axis-angle rows") from None
-    j = body.num_joints if body is not None else (a.shape[1] if a.ndim == 3 else 0)
-    if a.ndim != 3 or a.shape[1:] != (j, 3) or not len(a) or not np.isfinite(a).all():
-        raise InputError(f"{path}: poses must be (N, {j or 'J'}, 3) finite axis-angle values, got shape {a.shape}")
-    return a
-
-
-def walk_cycle(body, base_pose: np.ndarray, frames: int = REPOSE_FRAMES) -> np.ndarray:
-    """(N, J, 3) a procedural walk in place from ``base_pose`` (its global orientation kept):
-    hips swing, knees bend on the forward swing, arms swing against the legs."""
-    from diffav.data.synth.subject import PoseBuilder
-
-    out = []
-    for i in range(frames):
-        ph = 2 * math.pi * i / frames
-        pb = PoseBuilder(body.bone_names, {})
-        pb.pose = base_pose.astype(np.float64).copy()
-        for side, s in (("L", 1.0), ("R", -1.0)):
-            swing = s * math.sin(ph)
-            pb.rotate(f"upperleg01.{side}", (1, 0, 0), -0.45 * swing)
-            pb.rotate(f"lowerleg01.{side}", (1, 0, 0), 0.6 * max(0.0, math.sin(ph * s + 0.6 * s)) + 0.05)
-            pb.rotate(f"upperarm01.{side}", (1, 0, 0), 0.4 * swing)
-        out.append(pb.pose.astype(np.float32))
-    return np.stack(out)
-
-
 def _blend(a: np.ndarray, b: np.ndarray, frames: int) -> np.ndarray:
     """There and back: (frames, ...) from a to b and back to a, eased."""
     w = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(frames) / frames)
@@ -150,9 +64,9 @@ class AvatarFilm:
 
     def __init__(self, avatar, res: int, spp: int):
         from diffav.avatar.assemble import avatar_render_mesh
-        from diffav.data.dataset.views import framing
         from diffav.photo.flat import FlatView
         from diffav.render.camera import orbit_camera
+        from diffav.render.framing import framing
 
         self.mesh, self.split = avatar_render_mesh(avatar)
         lo, hi = avatar.vertices.min(0), avatar.vertices.max(0)
@@ -229,7 +143,7 @@ def animations(out: Path, body, avatar, cfg) -> dict[str, Path]:
         paths["turntable"] = write_animation(out / f"turntable{ext}", turntable(avatar, cfg.views, cfg.turntable_res, cfg.spp), fps=12)
     if cfg.repose:
         if cfg.repose == "walk":
-            from diffav.photo.walkcycle import shipped_walk_cycles, walk_poses
+            from diffav.anim.walkcycle import shipped_walk_cycles, walk_poses
 
             # Anny's own MPFB2 walk cycle when it ships one; the procedural walk otherwise.
             if shipped_walk_cycles():

@@ -257,8 +257,8 @@ def load_mask(path: str | Path, photo: Photo) -> np.ndarray:
 
 
 def load_labels(path: str | Path, photo: Photo) -> np.ndarray:
-    """(H, W) int32 garment labels (:data:`diffav.data.textures.GARMENT_LABELS`) at working size."""
-    from diffav.data.textures import GARMENT_LABELS
+    """(H, W) int32 garment labels (:data:`diffav.core.labels.GARMENT_LABELS`) at working size."""
+    from diffav.core.labels import GARMENT_LABELS
     from diffav.io.images import read_label_map
 
     path = Path(path)

@@ -68,18 +68,14 @@ def synthetic_photo(body, seed: int = 0, index: int = 0, res: int = 256, yaw_deg
     import torch
 
     from diffav.avatar.rerender import lit_scene, render_view
-    from diffav.data.dataset.appearance import random_appearance
-    from diffav.data.dataset.views import (
-        FRONTAL_MARGIN,
-        ORBIT_ELEVATION,
-        framing,
-        stable_seed,
-    )
+    from diffav.core.seeds import stable_seed
     from diffav.data.synth.config import get_preset
     from diffav.data.synth.generate import generate_subject
     from diffav.io.images import linear_to_srgb8, srgb_to_linear
     from diffav.io.mesh import bounds
     from diffav.render.camera import orbit_camera
+    from diffav.render.framing import FRONTAL_MARGIN, ORBIT_ELEVATION, framing
+    from diffav.render.lighting import random_appearance
     from diffav.render.mesh import body_render_mesh
     from diffav.render.scene import load_preset
 

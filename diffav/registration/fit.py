@@ -24,13 +24,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from diffav.core.geometry import uniform_laplacian
 from diffav.registration.keypoints import COCO_FLIP
 from diffav.registration.prior import SHAPE_MEAN, PoseSpace
 from diffav.registration.surface import (
     SurfaceTarget,
     geman_mcclure,
     surface_energy,
-    uniform_laplacian,
 )
 from diffav.registration.views import project
 

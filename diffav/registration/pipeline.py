@@ -160,7 +160,7 @@ def read_face_labels(path: str | Path, scan, what: str = "--scan-labels") -> np.
 def _parser_path(cfg: RegisterConfig) -> Path | None:
     """The garment parser's weights: the given ones (which must exist), else the shipped ones
     when they are there."""
-    from diffav.photo.parser import shipped_parser_path
+    from diffav.nn.parser import shipped_parser_path
 
     if cfg.parser:
         if not Path(cfg.parser).is_file():
@@ -221,7 +221,7 @@ def register_scan(cfg: RegisterConfig) -> RegistrationResult:
     import torch
 
     from diffav.body import default_body
-    from diffav.data.textures import GARMENT_LABELS
+    from diffav.core.labels import GARMENT_LABELS
     from diffav.registration import bake, metrics, segment
     from diffav.registration import fit as fitting
     from diffav.registration.closest import MeshQuery
@@ -336,7 +336,7 @@ def register_scan(cfg: RegisterConfig) -> RegistrationResult:
                 top = int(face_labels.max())
                 names = names if top < len(names) else [f"label_{i}" for i in range(top + 1)]
             elif scan.has_color and parser_path is not None:
-                from diffav.photo.parser import GarmentParser
+                from diffav.nn.parser import GarmentParser
 
                 images, source = segment.parser_label_images(seg_views, GarmentParser.load(parser_path)), "parser"
                 seg_detail = f"garment parser {parser_path} on {len(seg_views)} views"

@@ -18,11 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from diffav.core.geometry import uniform_laplacian
 from diffav.registration.fit import (
     BodyFit,
     SurfaceTarget,
     surface_energy,
-    uniform_laplacian,
 )
 
 

@@ -12,14 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
+from diffav.core.geometry import Z_UP_TO_Y_UP
 from diffav.errors import InputError
 
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 # A standing person is this many metres tall along the up axis; anything outside is an absurd
 # scale for the units (or a scan of something else).
 HEIGHT_RANGE = (0.5, 2.6)
-# Z-up (Blender, most scanners; the person facing -Y) -> Y-up facing +Z: -90 degrees about X.
-Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
 @dataclass

@@ -3,7 +3,7 @@
 The scan is rendered from 20 views (two rings, :func:`~diffav.registration.views.seg_cameras`).
 Each view carries a label image, from one of four sources:
 
-- ``parser`` (the default): the shipped garment parser (:mod:`diffav.photo.parser`) on each
+- ``parser`` (the default): the shipped garment parser (:mod:`diffav.nn.parser`) on each
   view's colour render, so the labels need nothing but the scan itself;
 - ``scan_labels``: per-face garment labels given with the scan (``--scan-labels FILE``, such as
   a generated scan's ``scan_face_labels.npy``, which is its ground truth: read only when asked);
@@ -64,7 +64,7 @@ def face_label_images(views, face_labels: np.ndarray) -> list[np.ndarray]:
 
 def parser_label_images(views, parser) -> list[np.ndarray]:
     """(H, W) int garment label images of the views' colour renders by a
-    :class:`~diffav.photo.parser.GarmentParser` (0 off the scan)."""
+    :class:`~diffav.nn.parser.GarmentParser` (0 off the scan)."""
     from diffav.io.images import linear_to_srgb
 
     # The parser was trained on sRGB renders (the dataset's rgb.png); the views are linear.

@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from diffav.core.geometry import uniform_laplacian  # noqa: F401  re-export (photo/refine.py imports it from here)
+
 # Share of the tangential residual in the surface terms. Scan-to-mesh pairs a scan point with
 # its nearest mesh *vertex*, so a tangential pull would drag vertices towards even spacing
 # (Anny's are denser on the face and hands) and bias pose and shape.
@@ -121,19 +123,3 @@ def surface_energy(verts: torch.Tensor, normals: torch.Tensor, target: SurfaceTa
         stats = {"scan_to_mesh": float(e_s2m.clamp_min(0).sqrt()[near1].mean()) if bool(near1.any()) else float("nan"),
                  "mesh_to_scan": float(e_m2s.clamp_min(0).sqrt()[agree].mean()) if bool(agree.any()) else float("nan")}
     return s2m + m2s, stats
-
-
-def uniform_laplacian(faces: np.ndarray, num_vertices: int) -> torch.Tensor:
-    """(V, V) sparse L with (L x)_i = x_i - mean of x over i's neighbours."""
-    f = np.asarray(faces, np.int64)
-    i = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
-    j = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])
-    pairs = np.unique(np.stack([i, j], 1), axis=0)
-    deg = np.bincount(pairs[:, 0], minlength=num_vertices).astype(np.float64)
-    vals = -1.0 / np.maximum(deg[pairs[:, 0]], 1)
-    rows = np.concatenate([pairs[:, 0], np.arange(num_vertices)])
-    cols = np.concatenate([pairs[:, 1], np.arange(num_vertices)])
-    data = np.concatenate([vals, np.ones(num_vertices)])
-    return torch.sparse_coo_tensor(np.stack([rows, cols]), torch.tensor(data, dtype=torch.float32), (num_vertices, num_vertices), check_invariants=False).coalesce()
-
-

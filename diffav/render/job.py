@@ -151,8 +151,8 @@ def default_body_meshes(texture_res: int = 1024, seed: int = 0):
         ([RenderMesh], info dict).
     """
     from diffav.body import default_body
-    from diffav.data.textures import procedural_body_texture
     from diffav.render.mesh import body_render_mesh
+    from diffav.uv.textures import procedural_body_texture
 
     body = default_body()
     out = body()

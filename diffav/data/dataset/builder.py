@@ -14,7 +14,8 @@ frontal view. Output layout (all paths in sample lines are relative to OUT)::
     OUT/subjects/<subject>/{orbit,seg}/NNN/ rgb.png mask.png iuv.exr segmentation.png camera.json
 
 A subject is one task (:func:`build_subject`) that any executor runs; it returns a
-:class:`SubjectResult` and never raises, so one bad scan doesn't stop a run.
+:class:`SubjectResult` and never raises, so one bad scan doesn't stop a run. The run over all
+subjects is :func:`diffav.data.dataset.run.build_dataset`.
 """
 
 from __future__ import annotations
@@ -24,14 +25,14 @@ import logging
 import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from diffav.core.seeds import stable_seed
 from diffav.data.dataset import inputs
-from diffav.data.dataset.appearance import apply_appearance, background_image, neutral_appearance, random_appearance
-from diffav.data.dataset.config import BuildConfig, RunOptions
+from diffav.data.dataset.config import BuildConfig
 from diffav.data.dataset.corrupt import IUV, corrupt_iuv
 from diffav.data.dataset.files import (
     PARTIAL_FILES,
@@ -43,10 +44,21 @@ from diffav.data.dataset.files import (
     write_sheet,
     write_view,
 )
-from diffav.data.dataset.manifest import samples_path, subject_done, write_subject_samples
+from diffav.data.dataset.manifest import (
+    samples_path,
+    subject_done,
+    write_subject_samples,
+)
 from diffav.data.dataset.partial import coverage, partial_maps, splat_mask, texel_index
-from diffav.data.dataset.views import ViewPlan, framing, stable_seed, view_plans
+from diffav.data.dataset.views import ViewPlan, view_plans
 from diffav.errors import DiffavError
+from diffav.render.framing import framing
+from diffav.render.lighting import (
+    apply_appearance,
+    background_image,
+    neutral_appearance,
+    random_appearance,
+)
 
 log = logging.getLogger(__name__)
 
@@ -227,80 +239,3 @@ def _render(rs, plan: ViewPlan, shading: str, app, scan, body_uv: BodyUV) -> tup
         p = body_uv.parts
         part[m] = p.ravel()[texel_index(surf.uv[m].astype(np.float64), p.shape[0])]
     return rgb.astype(np.float32), IUV(m, surf.uv, part, labels, surf.depth)
-
-
-def build_dataset(scans: str | Path, out: str | Path, cfg: BuildConfig, opts: RunOptions) -> dict:
-    """Build (or resume) the dataset of every complete subject of ``scans`` in this shard.
-
-    Returns:
-        a summary (also written to ``OUT/build.json``): samples in the manifest, subjects done,
-        skipped and failed (with the failure messages), seconds.
-
-    Raises:
-        InputError: a bad option, a missing or empty scan folder, an unwritable output folder.
-    """
-    from tqdm import tqdm
-
-    from diffav.data.dataset.executors import check_not_bootstrapping, run_tasks
-    from diffav.data.dataset.manifest import MANIFEST, assemble_manifest
-    from diffav.io.atomic import check_writable_dir, ensure_writable_dir, write_json
-
-    t0 = time.perf_counter()
-    check_not_bootstrapping()
-    cfg.validate()
-    opts.validate()
-    scans = Path(scans).resolve()
-    complete, incomplete = inputs.discover_subjects(scans)
-    check_writable_dir(out)
-    i, n = opts.shard
-    mine = complete[i::n]
-    out_dir = ensure_writable_dir(out).resolve()
-    body_uv = body_uv_info(cfg.uv_res)
-    tasks = [SubjectTask(s, str(scans), str(out_dir), cfg, opts.resume) for s in mine]
-    results: list[SubjectResult] = []
-    with tqdm(total=len(tasks), desc="subjects", unit="subject", disable=not opts.progress) as bar:
-        for r in run_tasks(tasks, body_uv, opts):
-            results.append(r)
-            bar.update(1)
-            if r.status == "failed":
-                bar.write(f"diffav: subject failed: {r.message}")
-    lines, missing = assemble_manifest(out_dir, complete, cfg.hash())
-    seconds = time.perf_counter() - t0
-    by = {k: sorted((r for r in results if r.status == k), key=lambda r: r.subject) for k in ("done", "skipped", "failed")}
-    built = sum(r.samples for r in by["done"])
-    cov = [c for r in by["done"] for c in r.coverage]
-    summary = {
-        "config": {**asdict(cfg), "hash": cfg.hash()},
-        "run": {"shard": f"{i}/{n}", "workers": opts.workers, "executor": opts.executor, "resume": opts.resume},
-        "subjects": {"found": len(complete) + len(incomplete), "complete": len(complete), "shard": len(mine),
-                     "done": len(by["done"]), "skipped": len(by["skipped"]), "failed": len(by["failed"]),
-                     "incomplete": incomplete},
-        "failures": [r.message for r in by["failed"]],
-        "samples": lines,
-        "samples_built": built,
-        "missing": missing,
-        "coverage": {"mean": float(np.mean(cov)), "min": float(np.min(cov)), "max": float(np.max(cov))} if cov else None,
-        "seconds": seconds,
-        "samples_per_minute": 60.0 * built / seconds if built else 0.0,
-        "manifest": str(out_dir / MANIFEST),
-    }
-    write_json(out_dir / "build.json", summary)
-    return summary
-
-
-def format_summary(summary: dict) -> str:
-    """A few lines for the terminal."""
-    s = summary["subjects"]
-    lines = [
-        f"{summary['samples']} sample(s) in {summary['manifest']}; this run: {s['done']} subject(s) built "
-        f"({summary['samples_built']} samples), {s['skipped']} already done, {s['failed']} failed, "
-        f"{summary['seconds']:.1f} s ({summary['samples_per_minute']:.1f} samples/min)"
-    ]
-    if s["incomplete"]:
-        lines.append(f"  skipped {len(s['incomplete'])} incomplete subject folder(s): {', '.join(s['incomplete'][:10])}")
-    for msg in summary["failures"]:
-        lines.append(f"  failed: {msg}")
-    if summary["coverage"]:
-        c = summary["coverage"]
-        lines.append(f"  UV coverage per frontal view: mean {c['mean']:.1%} (min {c['min']:.1%}, max {c['max']:.1%})")
-    return "\n".join(lines)

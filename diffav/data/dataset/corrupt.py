@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from diffav.data.dataset.appearance import smooth_noise
+from diffav.render.lighting import smooth_noise
 from diffav.uv.raster import nearest_valid
 
 
@@ -115,7 +115,7 @@ def bleed_regions(iuv: IUV, regions: np.ndarray, pixels: int, rng: np.random.Gen
         target = fill & (grown == r)
         src, _ = nearest_valid(rank == r, None)
         s = src[target]
-        flat = lambda a: a.reshape(-1, *a.shape[2:])  # noqa: E731
+        flat = lambda a: a.reshape(-1, *a.shape[2:])
         if carry_all:
             out.uv[target] = flat(iuv.uv)[s]
             out.part[target] = flat(iuv.part)[s]

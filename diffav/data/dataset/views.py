@@ -5,28 +5,23 @@ init) and two elevation rings (segmentation projection). Everything is determini
 
 from __future__ import annotations
 
-import hashlib
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
+from diffav.core.seeds import stable_seed
 from diffav.data.dataset.config import BuildConfig
 from diffav.render.camera import Camera, RigConfig, frontal_rig, orbit_camera
+from diffav.render.framing import (  # noqa: F401  (also re-exports)
+    FRONTAL_MARGIN,
+    ORBIT_ELEVATION,
+    camera_angles,
+    framing,
+)
 
 KINDS = ("frontal", "orbit", "seg")
 # Elevations (radians) of the two rings of segmentation views: from above sees shoulders, tops
 # of feet and the head; from slightly below sees under the arms and chin.
 SEG_ELEVATIONS = (0.35, -0.2)
-ORBIT_ELEVATION = 0.1
-# Frontal views jitter the camera distance by 10 %: the extra margin keeps the head and feet in.
-FRONTAL_MARGIN = 0.2
-
-
-def stable_seed(*parts) -> int:
-    """A 32-bit seed from any printable parts, the same in every process (unlike ``hash()``)."""
-    key = "/".join(str(p) for p in parts).encode()
-    return int.from_bytes(hashlib.blake2b(key, digest_size=4).digest(), "little")
 
 
 @dataclass(frozen=True)
@@ -55,23 +50,6 @@ class ViewPlan:
     def folder(self) -> str:
         """Folder of the view's files, relative to the subject's folder."""
         return f"{self.kind}/{self.index:03d}"
-
-
-def framing(lo: np.ndarray, hi: np.ndarray, fov: float, margin: float = 0.1) -> RigConfig:
-    """A rig aimed at the centre of the bounds (lo, hi (3,), metres) that holds their height."""
-    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
-    centre = (lo + hi) / 2
-    # Arms out (T-pose) make the body wide: hold the larger of height and width in view.
-    height = float(max(hi[1] - lo[1], hi[0] - lo[0], 0.3))
-    return RigConfig(target=tuple(centre.tolist()), subject_height=height, fov_x_deg=fov, margin=margin)
-
-
-def camera_angles(cam: Camera, target) -> tuple[float, float]:
-    """(yaw, elevation) in radians of a camera about ``target``, as :func:`orbit_camera` takes them."""
-    d = cam.center - np.asarray(target, np.float64)
-    yaw = math.atan2(d[0], d[2])
-    elevation = math.atan2(d[1], math.hypot(d[0], d[2]))
-    return yaw, elevation
 
 
 def view_plans(cfg: BuildConfig, subject: str, rig: RigConfig) -> list[ViewPlan]:

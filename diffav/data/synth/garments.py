@@ -7,7 +7,7 @@ and a coordinate along each limb (0 at the shoulder or hip joint, 0.5 at the elb
 the wrist or ankle), so a sleeve of length 0.3 ends a little above the elbow whatever the body's
 proportions. Every face gets one *layer* (the outermost thing on it: a shirt under an open
 jacket shows only in the front opening), which gives its label in
-:data:`diffav.data.textures.GARMENT_LABELS` and its texture and thickness.
+:data:`diffav.core.labels.GARMENT_LABELS` and its texture and thickness.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diffav.data.textures import GARMENT_LABELS
+from diffav.core.labels import GARMENT_LABELS
 
 # Layers: what is outermost on a face. Each maps to one garment label.
 LAYERS: tuple[str, ...] = ("skin", "face", "hair", "shirt", "jacket", "lower", "shoes")

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from diffav.core.geometry import vertex_adjacency
 from diffav.data.synth.config import SynthConfig
 from diffav.data.synth.garments import (
     LAYERS,
@@ -23,16 +24,6 @@ from diffav.data.synth.patterns import fourier_noise
 _WRINKLE_SCALE = 0.12
 
 
-def _adjacency(faces: np.ndarray, n: int):
-    import scipy.sparse as sps
-
-    i = np.concatenate([faces[:, 0], faces[:, 1], faces[:, 2], faces[:, 1], faces[:, 2], faces[:, 0]])
-    j = np.concatenate([faces[:, 1], faces[:, 2], faces[:, 0], faces[:, 0], faces[:, 1], faces[:, 2]])
-    a = sps.coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n)).tocsr()
-    a.data[:] = 1.0  # edges shared by two faces count once
-    return a
-
-
 def smooth_vertex_values(values: np.ndarray, faces: np.ndarray, iterations: int, keep: float = 0.5) -> np.ndarray:
     """Laplacian smoothing of per-vertex values (V,) or (V, C) over the mesh's edges.
 
@@ -40,7 +31,7 @@ def smooth_vertex_values(values: np.ndarray, faces: np.ndarray, iterations: int,
     """
     if iterations <= 0:
         return values
-    a = _adjacency(faces, len(values))
+    a = vertex_adjacency(faces, len(values))
     deg = np.maximum(np.asarray(a.sum(1)).ravel(), 1.0)
     v = np.asarray(values, np.float64)
     for _ in range(iterations):

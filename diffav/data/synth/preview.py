@@ -41,7 +41,7 @@ def preview_sheet(subj, res: int = 256, spp: int = 16) -> np.ndarray:
     """(res, 4 res, 3) uint8: front, back, texture, segmentation."""
     import cv2
 
-    from diffav.data.textures import GARMENT_LABELS
+    from diffav.core.labels import GARMENT_LABELS
     from diffav.uv import colorize_labels
 
     views = render_scan(subj.scan, subj.texture, res, spp)

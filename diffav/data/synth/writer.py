@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from diffav.data.textures import GARMENT_LABELS
+from diffav.core.labels import GARMENT_LABELS
 from diffav.io.atomic import remove_temporaries, write_bytes, write_json
 from diffav.io.images import write_exr, write_png
 

@@ -2,7 +2,7 @@
 
 The cycle is a Blender action exported by MPFB2 (``AnimationService.get_key_frames_as_dict``):
 per bone and key frame, the pose bone's ``rotation_euler`` (Blender's XYZ mode, radians: see
-:func:`diffav.photo.animate.blender_euler_xyz`) and ``location``, both in the bone's own rest frame.
+:func:`diffav.anim.pose.blender_euler_xyz`) and ``location``, both in the bone's own rest frame.
 The spine, neck, head, clavicles and toes are keyed directly (FK); the limbs are driven by MPFB2's
 rig helpers (``LegHelpers`` / ``ArmHelpers``, type ``LOWERUPPER``):
 
@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from diffav.anim.pose import anny_mpfb_dir
 from diffav.errors import InputError
 
 # Keyed bones that MPFB2 poses by rotation alone (the root is handled on its own).
@@ -54,20 +55,6 @@ ARM = {s: (f"upperarm01.{s}", f"upperarm02.{s}", f"lowerarm01.{s}", f"lowerarm02
 SIDE = {"L": "left", "R": "right"}
 # The legs stretch to at most this fraction of their length: a straight knee has no bend plane.
 REACH = 0.998
-
-
-def anny_mpfb_dir() -> Path | None:
-    """The MPFB2 data folder inside the installed ``anny`` package (poses, walk cycles, rigs), or
-    None without anny."""
-    import importlib.util
-
-    try:
-        spec = importlib.util.find_spec("anny")
-    except (ImportError, ValueError):
-        return None
-    if spec is None or not spec.origin:
-        return None
-    return Path(spec.origin).parent / "data" / "mpfb2"
 
 
 def shipped_walk_cycles() -> dict[str, Path]:
@@ -377,7 +364,7 @@ def walk_cycle_frames(body, frames: int = 16, shape=None, base_pose=None, cycle:
     make its travel over a cycle point straight forward; what is left (the knee targets travel
     2 cm further than the root) is taken off evenly over the cycle, so the loop closes.
     """
-    from diffav.photo.animate import blender_euler_xyz, mpfb_pose
+    from diffav.anim.pose import blender_euler_xyz, mpfb_pose
 
     if arm_parent not in ("spine01", "root"):
         raise ValueError(f"arm_parent must be 'spine01' or 'root', got {arm_parent!r}")
