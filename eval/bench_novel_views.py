@@ -164,7 +164,7 @@ def true_joints(body, sp) -> np.ndarray:
 def truth_label_views(sp, joints: np.ndarray, yaws) -> list[np.ndarray]:
     """The truth scan's segmentation pass from each turned truth camera of turned_views (the same
     cameras: photo camera at CHECK_RES, turned about the true hips about the true vertical)."""
-    from diffav.avatar.demo import HIPS, NOVEL_BACKGROUND, turned_camera
+    from diffav.demo import HIPS, NOVEL_BACKGROUND, turned_camera
     from diffav.photo.flat import FlatView
     from diffav.photo.inputs import KEYPOINT_NAMES
     from diffav.render.passes import render_surface
@@ -185,7 +185,7 @@ def avatar_masks(result, axis: np.ndarray, yaws) -> list[np.ndarray]:
     """The avatar's silhouette from each turned fit camera of turned_views (same cameras: the
     fitted photo camera at CHECK_RES, turned about the fitted hips about the true vertical)."""
     from diffav.avatar.assemble import avatar_render_mesh
-    from diffav.avatar.demo import HIPS, NOVEL_BACKGROUND, turned_camera
+    from diffav.demo import HIPS, NOVEL_BACKGROUND, turned_camera
     from diffav.photo.flat import FlatView
     from diffav.photo.inputs import KEYPOINT_NAMES
     from diffav.render.passes import render_surface
@@ -209,7 +209,7 @@ def garment_delta_e(truth_img, avatar_img, labels, avatar_mask) -> dict:
     import cv2
     from skimage.color import deltaE_ciede2000, rgb2lab
 
-    from diffav.data.textures import GARMENT_LABELS
+    from diffav.core.labels import GARMENT_LABELS
 
     lt, la = rgb2lab(np.clip(truth_img, 0, 1)), rgb2lab(np.clip(avatar_img, 0, 1))
     out = {}
@@ -226,7 +226,7 @@ def survival(result, subj) -> dict:
     import cv2
 
     from diffav.body.base import PART_NAMES
-    from diffav.data.textures import GARMENT_LABELS
+    from diffav.core.labels import GARMENT_LABELS
 
     ctx = result.completer.ctx
     r = ctx.resolution
@@ -306,7 +306,7 @@ def complete_avatar(body, completer, ph, mask, fit, partial, method: str):
     completion = complete_maps(completer, partial, cfg.completion)
     seconds = time.perf_counter() - t0
     avatar = assemble_avatar(body, completion, shape=fit.shape, pose=fit.pose, texture_size=cfg.texture_size)
-    avatar = photo_texture(avatar, ph, mask, body, fit)
+    avatar = photo_texture(avatar, ph, mask, body, fit, completion.photo_gain)
     consistency = garment_consistency_of(avatar, completion, partial, completer.ctx)
     return SimpleNamespace(fit=fit, avatar=avatar, completion=completion, partial=partial, completer=completer,
                            consistency=consistency), seconds
@@ -315,7 +315,7 @@ def complete_avatar(body, completer, ph, mask, fit, partial, method: str):
 def run_one(body, sp, joints, labels, fitted, method: str, work: Path, completer) -> dict:
     """One subject's cached fit completed with ``--completion method``; the record (and its back
     views) is cached in ``work/method``."""
-    from diffav.avatar.demo import turned_views
+    from diffav.demo import turned_views
     from diffav.io.atomic import write_json
     from diffav.io.images import write_png
 

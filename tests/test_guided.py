@@ -23,7 +23,7 @@ def _part(ctx, name):
 
 
 def _label(name):
-    from diffav.data.textures import GARMENT_LABELS
+    from diffav.core.labels import GARMENT_LABELS
 
     return GARMENT_LABELS.index(name)
 
@@ -124,3 +124,28 @@ def test_the_back_of_the_head_is_hair_not_face(ctx):
     back = head & ~seen
     assert (lab[back] == _label("hair")).mean() > 0.8
     assert (lab[head & seen] == partial[head & seen]).all()
+
+
+def test_exposure_gain_undoes_a_dark_photo(ctx):
+    """A photo at half the network's linear exposure, with a blue cast: the gain is 2 / 1.6 / 1.25
+    per channel, and applying it gives back the network's colours."""
+    from diffav.completion.guided import apply_gain, exposure_gain
+    from diffav.io.images import linear_to_srgb, srgb_to_linear
+
+    rng = np.random.default_rng(1)
+    seen = _front(ctx)
+    net = rng.uniform(0.3, 0.9, (R, R, 3)).astype(np.float32)
+    photo = linear_to_srgb(srgb_to_linear(net) * np.array([0.5, 0.625, 0.8])).astype(np.float32)
+    gain = exposure_gain(net, np.where(seen[..., None], photo, 0), seen, ctx.layout)
+    np.testing.assert_allclose(gain, [2.0, 1.6, 1.25], rtol=1e-3)
+    np.testing.assert_allclose(apply_gain(photo, gain)[seen], net[seen], atol=2e-3)
+
+
+def test_guided_is_an_option_of_the_job():
+    from diffav.errors import InputError
+    from diffav.photo.pipeline import PhotoAvatarConfig
+
+    PhotoAvatarConfig(photo="p.png", completion="guided").validate()
+    with pytest.raises(InputError) as e:
+        PhotoAvatarConfig(photo="p.png", completion="guide").validate()
+    assert "\n" not in str(e.value) and "guided" in str(e.value) and "model" in str(e.value)

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from diffav.data.textures import GARMENT_LABELS
+from diffav.core.labels import GARMENT_LABELS
 
 # The labels the score looks at: the face is mostly seen (frontal photos), shoes are tiny.
 SCORED_LABELS: tuple[str, ...] = ("skin", "hair", "upper", "lower")
@@ -75,7 +75,7 @@ def garment_consistency(texture, segmentation, seen, layout, min_texels: int = 5
 
     Args:
         texture: (H, W, 3) float sRGB in [0, 1] (a completed texture; seen texels are the photo's).
-        segmentation: (H, W) int labels into :data:`diffav.data.textures.GARMENT_LABELS`.
+        segmentation: (H, W) int labels into :data:`diffav.core.labels.GARMENT_LABELS`.
         seen: (H, W) bool texels the photo saw.
         layout: (H, W) bool texels of the body's UV layout (the rest are ignored).
         min_texels: a label is scored only with at least this many seen and this many unseen texels.

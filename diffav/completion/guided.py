@@ -19,6 +19,12 @@ Segmentation (:func:`guided_labels`), on top of the network's:
 4. the back of the head is hair: an unseen head texel labelled face whose front/back mirror the
    photo saw as face becomes hair, when the photo saw hair.
 
+Exposure (:func:`exposure_gain`): the photo's colours are first multiplied, in linear RGB, by the
+one gain that takes its seen texels to the network's output on the same texels. The photo is lit
+(an outdoor sun, a camera's exposure and white balance); the network, trained on studio-lit
+renders with albedo targets, outputs albedo. Without it the prior copies the photo's lighting all
+round the body, and the photo's own texels disagree in brightness with everything invented.
+
 Texture (:func:`guided_texture`), for each garment label L of that segmentation, over its unseen
 texels U (in CIELAB, against the photo's seen texels S of L):
 
@@ -56,6 +62,8 @@ class GuideConfig:
     min_seen: seen texels a label needs for its colours to be matched.
     max_mirror_distance: metres, for the label mirrors (as :func:`diffav.completion.prior.mirror_sources`).
     distal_share: the share of seen distal texels that must carry the garment for the limb to stay long.
+    exposure: first take the photo's colours to the network's exposure and white balance
+        (:func:`exposure_gain`); off, the photo's colours are used as they are.
     """
 
     keep_delta_e: float = 8.0
@@ -65,8 +73,11 @@ class GuideConfig:
     min_seen: int = 20
     max_mirror_distance: float = 0.04
     distal_share: float = 0.5
+    exposure: bool = True
 
 
+# The exposure gain is held to this range (a photo 3x under- or 2x over-exposed at most).
+GAIN_LIMITS = (0.5, 3.0)
 # Limb parts that take their seen mirror's label; each forearm / calf with its hand / foot and the
 # part above it, for the long-sleeve / long-trouser rule.
 LIMB_PARTS = ("upper_arm_l", "upper_arm_r", "lower_arm_l", "lower_arm_r", "upper_leg_l", "upper_leg_r", "lower_leg_l", "lower_leg_r")
@@ -106,7 +117,7 @@ def guided_labels(network_labels, partial_labels, seen, ctx: UVContext, cfg: Gui
         (R, R) int64, background off the layout, never background on it.
     """
     from diffav.body.base import PART_NAMES
-    from diffav.data.textures import GARMENT_LABELS
+    from diffav.core.labels import GARMENT_LABELS
 
     layout = ctx.layout
     lab = np.where(layout, np.asarray(network_labels), 0).astype(np.int64)
@@ -183,7 +194,7 @@ def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContex
 
     from diffav.completion.consistency import SPREAD_PERCENTILE, _chroma_p90
     from diffav.completion.prior import structural_prior
-    from diffav.data.textures import GARMENT_LABELS
+    from diffav.core.labels import GARMENT_LABELS
 
     net = np.clip(np.asarray(network_texture, np.float32), 0, 1)
     part = np.clip(np.asarray(partial_texture, np.float32), 0, 1)
@@ -217,9 +228,39 @@ def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContex
     return rgb
 
 
+def exposure_gain(network_texture, partial_texture, seen, layout, limits: tuple[float, float] = GAIN_LIMITS) -> np.ndarray:
+    """(3,) float32 linear-RGB gain that takes the photo's seen colours to the network's on the same
+    texels: the per-channel median of their ratios (texels darker than 2 % in the photo left out).
+
+    The photo's colours carry its exposure and the colour of its light; the network was trained to
+    output albedo from studio-lit renders and undoes part of that. One gain for the whole photo
+    (not per garment) corrects the exposure and white balance and leaves the garments' own colours
+    to the photo. network_texture, partial_texture (R, R, 3) sRGB; seen, layout (R, R) bool.
+    """
+    from diffav.io.images import srgb_to_linear
+
+    on = np.asarray(seen, bool) & np.asarray(layout, bool)
+    net = srgb_to_linear(np.clip(np.asarray(network_texture, np.float64), 0, 1))[on]
+    pho = srgb_to_linear(np.clip(np.asarray(partial_texture, np.float64), 0, 1))[on]
+    ok = pho.min(1) > 0.02
+    if ok.sum() < 20:
+        return np.ones(3, np.float32)
+    return np.clip(np.median(net[ok] / pho[ok], 0), *limits).astype(np.float32)
+
+
+def apply_gain(srgb, gain) -> np.ndarray:
+    """(..., 3) sRGB in [0, 1] times a (3,) linear-RGB gain, back in sRGB, clipped."""
+    from diffav.io.images import linear_to_srgb, srgb_to_linear
+
+    return np.clip(linear_to_srgb(srgb_to_linear(np.clip(np.asarray(srgb, np.float32), 0, 1)) * np.asarray(gain, np.float32)), 0, 1).astype(np.float32)
+
+
 def guided_completion(network_texture, network_labels, partial_texture, partial_labels, seen, ctx: UVContext,
-                      cfg: GuideConfig = GuideConfig(), details: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Labels then texture: (R, R, 3) / (R, R) network outputs and photo maps -> (texture (R, R, 3)
-    float32, labels (R, R) int64)."""
+                      cfg: GuideConfig = GuideConfig(), details: dict | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exposure, labels, then texture: (R, R, 3) / (R, R) network outputs and photo maps ->
+    (texture (R, R, 3) float32, labels (R, R) int64, the photo's gain (3,): the seen texels of the
+    texture are the photo's times that gain, and so must be the photo's colours pasted later)."""
     seg = guided_labels(network_labels, partial_labels, seen, ctx, cfg)
-    return guided_texture(network_texture, partial_texture, seen, seg, ctx, cfg, details), seg
+    gain = exposure_gain(network_texture, partial_texture, seen, ctx.layout) if cfg.exposure else np.ones(3, np.float32)
+    part = apply_gain(partial_texture, gain)
+    return guided_texture(network_texture, part, seen, seg, ctx, cfg, details), seg, gain

@@ -123,13 +123,16 @@ class Completion:
 
     texture (3, R, R) float in [0, 1] (sRGB, as stored in textures); segmentation (R, R) int64
     labels; segmentation_colors (3, R, R); displacement (3, R, R) metres in the (tangent,
-    bitangent, normal) frame of the average body.
+    bitangent, normal) frame of the average body. photo_gain: (3,) linear-RGB gain the completion
+    applied to the photo's colours (``--completion guided``), which the photo's colours pasted on
+    the seen texels must get too; None: none.
     """
 
     texture: torch.Tensor
     segmentation: torch.Tensor
     segmentation_colors: torch.Tensor
     displacement: torch.Tensor
+    photo_gain: np.ndarray | None = None
 
 
 class Completer:
@@ -176,7 +179,7 @@ class Completer:
         return out
 
     @torch.no_grad()
-    def with_maps(self, texture: torch.Tensor, segmentation: torch.Tensor) -> Completion:
+    def with_maps(self, texture: torch.Tensor, segmentation: torch.Tensor, photo_gain=None) -> Completion:
         """A :class:`Completion` from a texture (3, R, R) and a segmentation (R, R) completed some
         other way (a baseline): the displacement network predicts the clothing from that
         segmentation, as it does from its own."""
@@ -185,7 +188,7 @@ class Completer:
         out = {"texture": texture[None].float(), "segmentation": seg,
                "segmentation_colors": labels_to_colors(seg, ctx.palette)}
         out.update(decode_output("displacement", self.models["displacement"].run(displacement_input(seg, ctx)), ctx))
-        return Completion(**{k: v[0] for k, v in out.items()})
+        return Completion(**{k: v[0] for k, v in out.items()}, photo_gain=photo_gain)
 
     def complete(self, partial_texture, visibility, partial_segmentation, source: str = "") -> Completion:
         """One subject: partial_texture (3, R, R), visibility (R, R) or (1, R, R), labels (R, R)."""

@@ -264,9 +264,9 @@ def complete_maps(completer, partial, method: str = "model"):
         from diffav.completion.model import numpy_hwc
 
         net = completer.complete(tex, vis, seg, source="photo")
-        t, s = guided_completion(numpy_hwc(net.texture), net.segmentation.numpy(), partial.texture, partial.segmentation,
-                                 partial.visibility, completer.ctx)
-        return completer.with_maps(torch.from_numpy(t).permute(2, 0, 1).contiguous(), torch.from_numpy(s))
+        t, s, gain = guided_completion(numpy_hwc(net.texture), net.segmentation.numpy(), partial.texture, partial.segmentation,
+                                       partial.visibility, completer.ctx)
+        return completer.with_maps(torch.from_numpy(t).permute(2, 0, 1).contiguous(), torch.from_numpy(s), photo_gain=gain)
     from diffav.completion.baselines import complete_with, completion_name
 
     name = completion_name(method)
@@ -291,15 +291,21 @@ def garment_consistency_of(avatar, completion, partial, ctx) -> dict:
     return garment_consistency(np.clip(tex, 0, 1), completion.segmentation.cpu().numpy(), partial.visibility > 0.5, ctx.layout)
 
 
-def photo_texture(avatar, photo, mask, body, fit):
+def photo_texture(avatar, photo, mask, body, fit, gain=None):
     """The avatar with the photo's own colours on the texels it sees, at the export texture's
-    resolution (the completion works at its UV resolution, far coarser than most photos)."""
+    resolution (the completion works at its UV resolution, far coarser than most photos); with
+    ``gain`` ((3,) linear RGB, the completion's ``photo_gain``) those colours get the exposure the
+    completion gave them."""
     from dataclasses import replace
 
     from diffav.photo.partial import composite_visible, photo_partial_maps
 
     # Through the avatar's own (clothed) surface, so that its re-render lines up with the photo.
     hi = photo_partial_maps(photo.srgb, mask, body, avatar.vertices, fit.camera, avatar.texture.shape[0])
+    if gain is not None:
+        from diffav.completion.guided import apply_gain
+
+        hi = replace(hi, texture=np.where(hi.visibility[..., None], apply_gain(hi.texture, gain), 0.0).astype(np.float32))
     return replace(avatar, texture=composite_visible(avatar.texture, hi))
 
 
@@ -448,7 +454,7 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
                          completer.uv_res, labels)
         completion = st.run("completion", complete_maps, completer, partial, cfg.completion)
         avatar = st.run("assemble", assemble_avatar, body, completion, shape=fit.shape, pose=fit.pose, texture_size=cfg.texture_size)
-        avatar = st.run("photo texture", photo_texture, avatar, photo, evidence.mask, body, fit)
+        avatar = st.run("photo texture", photo_texture, avatar, photo, evidence.mask, body, fit, completion.photo_gain)
         mesh, _ = avatar_render_mesh(avatar)
         rerender = st.run("re-render", rerender_flat, mesh, fit.camera, photo.srgb, evidence.mask, cfg.spp)
         refined = None
