@@ -177,3 +177,63 @@ def test_backward_is_deterministic_and_restores_threads(backend):
             assert torch.equal(g, grads[0])
     finally:
         dr.set_thread_count(before)
+
+
+def _gradients(renderer, mesh, tex, weights, threads, runs=3, seed=11):
+    """Vertex (and texture) gradients of ``runs`` identical backward passes on ``threads``."""
+    import drjit as dr
+
+    before = dr.thread_count()
+    dr.set_thread_count(threads)
+    try:
+        out = []
+        for _ in range(runs):
+            v = torch.from_numpy(mesh.vertices.copy()).requires_grad_(True)
+            t = None if tex is None else torch.from_numpy(tex.copy()).requires_grad_(True)
+            (renderer(v, t, seed=seed) * weights).sum().backward()
+            assert dr.thread_count() == threads
+            out.append([v.grad.clone()] + ([] if t is None else [t.grad.clone()]))
+        return out
+    finally:
+        dr.set_thread_count(before)
+
+
+def test_rgb_backward_is_deterministic_on_several_threads(backend):
+    """The lit, textured render too: vertex and texel gradients are bit-identical run to run
+    with four Dr.Jit threads (the sampling of the backward runs on all of them, the traversal
+    that scatters on one)."""
+    from diffav.render.bridge import DiffRenderConfig, DiffRenderer
+
+    rng = np.random.default_rng(2)
+    tex = rng.uniform(0.1, 0.9, (16, 16, 3)).astype(np.float32)
+    mesh = quad_mesh(8, texture=tex)
+    R, t = look_at([0.3, 0.2, 2.0], [0, 0, 0])
+    cam = Camera(intrinsics(128, 128, 40), R, t, 128, 128)
+    preset = ScenePreset(name="test", lights=[], ambient=0.7, background=(0.5, 0.5, 0.5))
+    rgb = DiffRenderer(mesh, cam, preset, DiffRenderConfig(spp=8))
+    weights = torch.from_numpy(rng.uniform(0, 1, (128, 128, 3)).astype(np.float32))
+    runs = _gradients(rgb, mesh, tex, weights, threads=4)
+    assert all(float(g.abs().max()) > 0 for g in runs[0])
+    for r in runs[1:]:
+        assert all(torch.equal(a, b) for a, b in zip(r, runs[0]))
+
+
+def test_silhouette_gradients_equal_the_full_estimator(backend):
+    """The silhouette mode samples only the primarily visible outline (sppc = sppi = 0): the
+    other two terms of the projective estimator are exactly zero on a black subject under an
+    even sky, so the full estimator gives the very same gradients."""
+    from diffav.render.bridge import DiffRenderConfig, DiffRenderer
+
+    mesh = quad_mesh(8)
+    R, t = look_at([0.2, 0.1, 2.0], [0, 0, 0])
+    cam = Camera(intrinsics(96, 96, 40), R, t, 96, 96)
+    sil = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=4, mode="silhouette"))
+    full = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=4, mode="silhouette"))
+    integrator = full.rs.scene.integrator()
+    assert sil.rs.scene.integrator().sppc == 0 and sil.rs.scene.integrator().sppi == 0
+    integrator.sppc = integrator.sppi = None  # back to Mitsuba's default: every term sampled
+    weights = torch.from_numpy(np.random.default_rng(3).uniform(0, 1, (96, 96, 1)).astype(np.float32))
+    a = _gradients(sil, mesh, None, weights, threads=1, runs=1)[0][0]
+    b = _gradients(full, mesh, None, weights, threads=1, runs=1)[0][0]
+    assert float(a.abs().max()) > 0
+    assert torch.equal(a, b)

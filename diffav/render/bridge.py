@@ -37,10 +37,12 @@ class DiffRenderConfig:
         mode: ``rgb`` renders the lit, textured mesh over the preset's ambient colour;
             ``silhouette`` renders 1 on the subject and 0 elsewhere (black subject on a white dome,
             inverted).
-        deterministic: run the backward pass on one Dr.Jit thread. Its gradients are scattered
-            into the vertices with float atomics, and with several threads their order (so the
-            last bits of the sum) changes from run to run; an optimisation then drifts apart.
-            One thread costs about 2x in the backward on 2 cores (the forward keeps them all).
+        deterministic: run the racy part of the backward pass on one Dr.Jit thread. Its
+            gradients are scattered into the vertices with float atomics, and with several
+            threads their order (so the last bits of the sum) changes from run to run; an
+            optimisation then drifts apart. Only the traversal that scatters runs on one thread
+            (see :meth:`DiffRenderer._single_thread_traversal`); the forward and the backward's
+            sampling keep them all.
     """
 
     spp: int = 2
@@ -87,6 +89,13 @@ class DiffRenderer:
         integrator = {"type": cfg.integrator, "hide_emitters": False}
         if cfg.integrator.endswith("projective"):
             integrator["guiding"] = cfg.guiding
+            if cfg.mode == "silhouette":
+                # A black subject under an even white sky: the continuous derivative (shading
+                # inside the outline) and the indirect one (shadows on the subject) are both
+                # exactly zero, so only the primarily visible silhouette is sampled; the
+                # gradients stay bit for bit the same, at about half the backward's cost.
+                integrator["sppc"] = 0
+                integrator["sppi"] = 0
         if cfg.integrator.startswith("prb"):
             integrator["max_depth"] = 3
         self.rs = RenderScene([mesh], camera, preset, RenderSettings(spp=cfg.spp, sampler="independent"), integrator)
@@ -107,6 +116,8 @@ class DiffRenderer:
         self._params = params
         self._scene = self.rs.scene
         self._fn = self._make_fn()
+        if self.config.deterministic:
+            self._single_thread_traversal(self.rs.scene.integrator())
 
     def _make_fn(self):
         dr, mi = self._dr, self._mi
@@ -150,34 +161,36 @@ class DiffRenderer:
             raise InputError(f"texture must be {tuple(self.mesh.texture.shape)}, got {tuple(texture.shape)}")
         # Inputs must be float32 and contiguous for the zero-copy DLPack exchange.
         v, tex = vertices.float().contiguous(), texture.float().contiguous()
-        out = self._fn(v, tex, int(self.config.spp), int(seed))
-        if self.config.deterministic and out.requires_grad:
-            self._single_threaded_backward(out, [x for x in (v, tex) if x.requires_grad])
-        return out
+        return self._fn(v, tex, int(self.config.spp), int(seed))
 
-    def _single_threaded_backward(self, out: torch.Tensor, inputs: list[torch.Tensor]) -> None:
-        """One Dr.Jit thread from the moment the image's gradient arrives until the inputs' have
-        been computed (tensor hooks fire in exactly that order), then the threads as before."""
+    def _single_thread_traversal(self, integrator) -> None:
+        """Run the one racy part of the backward on one Dr.Jit thread. Mitsuba's backward first
+        builds the attached image (``render_ad``: sampling the silhouette edges and projecting
+        them onto the mesh, kernels without scatters that give the same bits on any number of
+        threads), then traverses it, and only the traversal scatters gradients into the vertices
+        and texels with float atomics, whose order across threads changes the last bits. So
+        ``render_ad`` keeps every thread and the traversal after it gets one; the thread count
+        is back when ``render_backward`` returns (or raises)."""
         dr = self._dr
-        before = dr.thread_count()
-        if before <= 1 or not inputs:
-            return
-        state = {"restored": False}
+        render_ad, render_backward = integrator.render_ad, integrator.render_backward
 
-        def start(grad):
-            dr.set_thread_count(1)
-            state["restored"] = False
-            return grad
+        def single_thread_render_ad(scene, sensor, seed, spp, mode):
+            img = render_ad(scene, sensor, seed, spp, mode)
+            if mode == dr.ADMode.Backward:
+                dr.sync_thread()  # launches are asynchronous: never resize the pool under them
+                dr.set_thread_count(1)
+            return img
 
-        def stop(grad):
-            if not state["restored"]:
+        def restoring_render_backward(*args, **kwargs):
+            before = dr.thread_count()
+            try:
+                return render_backward(*args, **kwargs)
+            finally:
+                dr.sync_thread()
                 dr.set_thread_count(before)
-                state["restored"] = True
-            return grad
 
-        out.register_hook(start)
-        for x in inputs:
-            x.register_hook(stop)
+        integrator.render_ad = single_thread_render_ad
+        integrator.render_backward = restoring_render_backward
 
     def set_camera(self, camera: Camera) -> None:
         """Change the view (same resolution)."""
