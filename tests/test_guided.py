@@ -139,6 +139,8 @@ def test_exposure_gain_undoes_a_dark_photo(ctx):
     gain = exposure_gain(net, np.where(seen[..., None], photo, 0), seen, ctx.layout)
     np.testing.assert_allclose(gain, [2.0, 1.6, 1.25], rtol=1e-3)
     np.testing.assert_allclose(apply_gain(photo, gain)[seen], net[seen], atol=2e-3)
+    grey = exposure_gain(net, np.where(seen[..., None], photo, 0), seen, ctx.layout, grey=True)
+    assert grey[0] == grey[1] == grey[2] and 1.25 < grey[0] < 2.0
 
 
 def test_guided_is_an_option_of_the_job():

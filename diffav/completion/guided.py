@@ -14,13 +14,15 @@ Segmentation (:func:`guided_labels`), on top of the network's:
    then left/right, then both; :mod:`diffav.uv.mirror`) on the same segment (forearm, upper arm,
    calf, thigh): the back of a trouser leg is the front's garment;
 3. sleeves and trousers reaching the wrist / ankle stay long: when most of the seen, labelled
-   texels in the distal third of a forearm (calf) are ``upper`` (``lower``), every unseen skin
-   texel of that forearm and upper arm (calf and thigh) becomes ``upper`` (``lower``);
-4. the back of the head is hair: an unseen head texel labelled face whose front/back mirror the
-   photo saw as face becomes hair, when the photo saw hair.
+   texels of a forearm (calf) between the wrist (ankle) and its middle are ``upper`` (``lower``),
+   every unseen skin texel of that forearm and upper arm (calf and thigh) becomes ``upper``
+   (``lower``);
+4. the back of the head is hair: an unseen head texel labelled face behind the middle of the head
+   (in the rest pose) becomes hair when the photo saw hair, else skin.
 
 Exposure (:func:`exposure_gain`): the photo's colours are first multiplied, in linear RGB, by the
-one gain that takes its seen texels to the network's output on the same texels. The photo is lit
+one gain (the same for the three channels, by default) that takes its seen texels to the
+network's output on the same texels. The photo is lit
 (an outdoor sun, a camera's exposure and white balance); the network, trained on studio-lit
 renders with albedo targets, outputs albedo. Without it the prior copies the photo's lighting all
 round the body, and the photo's own texels disagree in brightness with everything invented.
@@ -61,9 +63,14 @@ class GuideConfig:
     keep_spread, drop_spread: the same for its chroma-spread ratio.
     min_seen: seen texels a label needs for its colours to be matched.
     max_mirror_distance: metres, for the label mirrors (as :func:`diffav.completion.prior.mirror_sources`).
-    distal_share: the share of seen distal texels that must carry the garment for the limb to stay long.
-    exposure: first take the photo's colours to the network's exposure and white balance
-        (:func:`exposure_gain`); off, the photo's colours are used as they are.
+    distal_share: the share of the seen texels in the test band of a forearm / calf that must carry
+        the garment for the limb to stay long.
+    test_band: that band, as percentiles of the part's texels' distance from the hand / foot: the
+        wrist and the ankle themselves are left out, where a fit a few pixels off sees the hand or
+        the shoe.
+    limb_mirror: rule 2 on (off: the network's limb labels).
+    exposure: "grey" (one gain for all channels: the exposure), "rgb" (per channel: the exposure
+        and the white balance) or "none" (the photo's colours as they are); see :func:`exposure_gain`.
     """
 
     keep_delta_e: float = 8.0
@@ -73,7 +80,9 @@ class GuideConfig:
     min_seen: int = 20
     max_mirror_distance: float = 0.04
     distal_share: float = 0.5
-    exposure: bool = True
+    test_band: tuple[float, float] = (20.0, 60.0)
+    limb_mirror: bool = True
+    exposure: str = "grey"
 
 
 # The exposure gain is held to this range (a photo 3x under- or 2x over-exposed at most).
@@ -131,7 +140,7 @@ def guided_labels(network_labels, partial_labels, seen, ctx: UVContext, cfg: Gui
 
     # 2. limbs: the seen mirror's label, from the same segment of either limb (a mirror that lands
     # across the elbow or the knee says nothing about where a sleeve ends)
-    src = _mirror_any(have, ctx.mirror, cfg.max_mirror_distance)
+    src = _mirror_any(have, ctx.mirror, cfg.max_mirror_distance) if cfg.limb_mirror else np.full(lab.size, -1)
     kind = np.array([n.rsplit("_", 1)[0] if n in LIMB_PARTS else "" for n in PART_NAMES])
     pf = parts.reshape(-1)
     limb = np.isin(pf, [pid[n] for n in LIMB_PARTS]) & unseen.reshape(-1) & (src >= 0)
@@ -151,18 +160,18 @@ def guided_labels(network_labels, partial_labels, seen, ctx: UVContext, cfg: Gui
         if not on.any() or not tip.any():
             continue
         d = np.linalg.norm(pos - pos[tip].mean(0), axis=-1)
-        distal = on & (d <= np.percentile(d[on], 100 / 3))
-        shown = distal & have
+        lo, hi = np.percentile(d[on], list(cfg.test_band))
+        shown = on & (d >= lo) & (d <= hi) & have
         if shown.sum() >= 3 and (plab[shown] == g).mean() >= cfg.distal_share:
             limb_texels = (on | (layout & (parts == pid[above]))) & unseen & (lab == skin)
             lab[limb_texels] = g
 
-    # 4. the back of the head is hair
+    # 4. the back of the head is hair: no face behind the head's middle (the rest pose faces +Z)
     face, hair = GARMENT_LABELS.index("face"), GARMENT_LABELS.index("hair")
-    if (have & (plab == hair)).sum() >= cfg.min_seen:
-        fb = _mirror_any(have & (plab == face), ctx.mirror, cfg.max_mirror_distance, reflections=("front_back",))
-        back = (parts == pid["head"]).reshape(-1) & unseen.reshape(-1) & (flat == face) & (fb >= 0)
-        flat[back] = hair
+    head = layout & (parts == pid["head"])
+    if head.any():
+        back = head & unseen & (lab == face) & (pos[..., 2] < np.median(pos[head][:, 2]))
+        lab[back] = hair if (have & (plab == hair)).sum() >= cfg.min_seen else skin
     lab[layout & (lab == 0)] = skin
     return lab
 
@@ -228,9 +237,11 @@ def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContex
     return rgb
 
 
-def exposure_gain(network_texture, partial_texture, seen, layout, limits: tuple[float, float] = GAIN_LIMITS) -> np.ndarray:
+def exposure_gain(network_texture, partial_texture, seen, layout, limits: tuple[float, float] = GAIN_LIMITS,
+                  grey: bool = False) -> np.ndarray:
     """(3,) float32 linear-RGB gain that takes the photo's seen colours to the network's on the same
-    texels: the per-channel median of their ratios (texels darker than 2 % in the photo left out).
+    texels: the per-channel median of their ratios (texels darker than 2 % in the photo left out);
+    ``grey``: the median of the ratios of the channel sums, the same for all three channels.
 
     The photo's colours carry its exposure and the colour of its light; the network was trained to
     output albedo from studio-lit renders and undoes part of that. One gain for the whole photo
@@ -245,6 +256,8 @@ def exposure_gain(network_texture, partial_texture, seen, layout, limits: tuple[
     ok = pho.min(1) > 0.02
     if ok.sum() < 20:
         return np.ones(3, np.float32)
+    if grey:
+        return np.full(3, np.clip(np.median(net[ok].sum(1) / pho[ok].sum(1)), *limits), np.float32)
     return np.clip(np.median(net[ok] / pho[ok], 0), *limits).astype(np.float32)
 
 
@@ -261,6 +274,10 @@ def guided_completion(network_texture, network_labels, partial_texture, partial_
     (texture (R, R, 3) float32, labels (R, R) int64, the photo's gain (3,): the seen texels of the
     texture are the photo's times that gain, and so must be the photo's colours pasted later)."""
     seg = guided_labels(network_labels, partial_labels, seen, ctx, cfg)
-    gain = exposure_gain(network_texture, partial_texture, seen, ctx.layout) if cfg.exposure else np.ones(3, np.float32)
+    if cfg.exposure not in ("grey", "rgb", "none"):
+        raise ValueError(f"exposure must be grey, rgb or none, got {cfg.exposure!r}")
+    gain = np.ones(3, np.float32)
+    if cfg.exposure != "none":
+        gain = exposure_gain(network_texture, partial_texture, seen, ctx.layout, grey=cfg.exposure == "grey")
     part = apply_gain(partial_texture, gain)
     return guided_texture(network_texture, part, seen, seg, ctx, cfg, details), seg, gain
