@@ -80,18 +80,13 @@ def limb_texels(body, resolution: int, shape=None) -> LimbTexels:
 
 @functools.lru_cache(maxsize=4)
 def _limb_texels(body, resolution: int, shape: tuple | None) -> LimbTexels:
-    import torch
+    from diffav.edit.texels import texel_surface
 
-    from diffav.data.synth.garments import rest_geometry
-    from diffav.data.synth.generate import texel_layers
-
-    shape_t = None if shape is None else torch.tensor([shape], dtype=body.dtype)
-    geom = rest_geometry(body, shape_t)
-    raster, sp, _ = texel_layers(geom, _probe_outfit(0.0, None), resolution)
-    lt = LimbTexels(np.asarray(raster.mask), np.zeros(raster.mask.shape, bool), np.zeros(raster.mask.shape, bool), geom, sp)
+    ts = texel_surface(body, resolution, shape)
+    lt = LimbTexels(ts.mask, np.zeros(ts.mask.shape, bool), np.zeros(ts.mask.shape, bool), ts.geom, ts.points)
     arm = lt.cover(sleeve=LIMB_END) ^ lt.cover(sleeve=0.0)
     leg = lt.cover(legs=LIMB_END) ^ lt.cover(legs=0.0)
-    return LimbTexels(lt.mask, arm, leg, geom, sp)
+    return LimbTexels(lt.mask, arm, leg, ts.geom, ts.points)
 
 
 def edit_segmentation(segmentation: np.ndarray, limbs: LimbTexels, sleeve: float | None, legs: float | None) -> np.ndarray:

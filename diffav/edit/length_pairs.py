@@ -31,7 +31,7 @@ def subject_variants(body, seed: int, index: int, resolution: int, lengths: list
 
     Returns:
         a list of (lengths, texture (R, R, 3) uint8 sRGB, segmentation (R, R) uint8), the
-        subject's own first; and the subject's :class:`~diffav.edit.length.LimbTexels`.
+        subject's own first; and the subject's phenotypes (6,) float32.
     """
     import cv2
 
@@ -60,7 +60,7 @@ def subject_variants(body, seed: int, index: int, resolution: int, lengths: list
         seg = np.zeros(seg_raster.resolution, np.uint8)
         seg[seg_raster.mask] = LAYER_LABEL[seg_layers]
         out.append((ln, (tex * 255 + 0.5).astype(np.uint8), seg))
-    return out, limb_texels(body, resolution, shape)
+    return out, shape
 
 
 def length_pairs(body, seed: int, indices, resolution: int = 128, variants: int = 3, pairs: int = 6, progress: bool = True) -> dict[str, torch.Tensor]:
