@@ -302,7 +302,7 @@ def test_oracle_keypoints_read_back_as_a_users_would(tmp_path):
 FAST_DEMO = {"res": 192, "views": 2, "spp": 2, "turntable_res": 64, "texture_size": 64, "gt_uv_res": 64, "scan_texture_res": 128,
              "novel_yaws": (90.0, 180.0), "keypoint_iters": 60, "silhouette_iters": 6, "silhouette_res": 96, "progress": False}
 JOB_FILES = {"avatar.glb", "avatar.obj", "avatar.mtl", "avatar.png", "texture.png", "segmentation.png", "displacement.exr",
-             "partial_texture.png", "fit.json", "turntable.gif", "photo.png", "report.json", "report.png"}
+             "partial_texture.png", "partial_segmentation.png", "visibility.png", "fit.json", "turntable.gif", "photo.png", "report.json", "report.png"}
 
 
 @pytest.mark.usefixtures("one_torch_thread")

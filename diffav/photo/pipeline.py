@@ -13,6 +13,7 @@ Output folder::
     avatar.glb  avatar.obj avatar.mtl avatar.png   the avatar (fitted pose; fit.json's camera sees it)
     texture.png segmentation.png displacement.exr  the completed maps at the models' UV resolution
     partial_texture.png                            what the completion saw of the photo
+    partial_segmentation.png visibility.png        its labels and the texels it saw (for ``diffav edit``)
     fit.json                                       camera (OpenCV), pose, shape, keypoints, fit metrics
     turntable.gif [repose.gif reshape.gif]         animations
     report.json report.png                         metrics and timings; the visual summary
@@ -322,6 +323,9 @@ def write_outputs(out: Path, avatar, completion, partial, fit_info: dict) -> dic
     d = numpy_hwc(completion.displacement)
     paths["displacement"] = write_exr(out / "displacement.exr", {"disp.T": d[..., 0], "disp.B": d[..., 1], "disp.N": d[..., 2]})
     paths["partial_texture"] = write_png(out / "partial_texture.png", partial.texture)
+    # What the completion saw, kept so that `diffav edit` can take garments out and complete again.
+    paths["partial_segmentation"] = write_png(out / "partial_segmentation.png", np.asarray(partial.segmentation).astype(np.uint8))
+    paths["visibility"] = write_png(out / "visibility.png", (np.asarray(partial.visibility) > 0.5).astype(np.uint8) * 255)
     paths["fit"] = write_json(out / "fit.json", json_safe(fit_info))
     return paths
 
