@@ -67,9 +67,9 @@ class FlatView:
 
     def set_vertices(self, name: str, vertices: np.ndarray) -> None:
         """Move the render vertices (seams split) of mesh ``name``."""
-        rs = self.rs
-        rs.params[f"{name}.vertex_positions"] = rs.mi.Float(np.ascontiguousarray(vertices, np.float32).ravel())
-        rs.params.update()
+        from diffav.render.mesh import set_vertex_positions
+
+        set_vertex_positions(self.rs, name, vertices)
 
     def render(self, camera, seed: int = 0, surface: bool = False, plate: np.ndarray | None = None):
         """(H, W, 3) float32 sRGB in [0, 1] over the background (or over ``plate``, (H, W, 3)

@@ -148,13 +148,17 @@ class RGBPass:
     alpha: np.ndarray
 
 
-def render_rgb(rs: RenderScene, spp: int | None = None, seed: int = 0) -> RGBPass:
-    """Path trace the current view. ``spp`` overrides the scene's setting."""
-    mi = rs.mi
+def render_film(rs: RenderScene, spp: int | None = None, seed: int = 0) -> np.ndarray:
+    """Path trace the current view: every channel of the film, (H, W, C) float32 (RGB, alpha,
+    then the AOVs the integrator writes, e.g. albedo at 4:7). ``spp`` overrides the scene's setting."""
     if spp is not None and spp <= 0:
         raise InputError(f"spp must be positive, got {spp}")
-    img = mi.render(rs.scene, spp=int(spp or rs.settings.spp), seed=int(seed))
-    arr = np.array(img, dtype=np.float32)
+    return np.array(rs.mi.render(rs.scene, spp=int(spp or rs.settings.spp), seed=int(seed)), dtype=np.float32)
+
+
+def render_rgb(rs: RenderScene, spp: int | None = None, seed: int = 0) -> RGBPass:
+    """Path trace the current view. ``spp`` overrides the scene's setting."""
+    arr = render_film(rs, spp, seed)
     rgb, alpha = arr[..., :3], np.clip(arr[..., 3], 0.0, 1.0)
     # Emitters are hidden from the camera, so rgb is already premultiplied by coverage.
     out = rgb + (1.0 - alpha)[..., None] * rs.background()

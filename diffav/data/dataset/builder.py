@@ -218,9 +218,9 @@ def _build_subject(task: SubjectTask, body_uv: BodyUV, t0: float) -> SubjectResu
 
 def _render(rs, plan: ViewPlan, shading: str, app, scan, body_uv: BodyUV) -> tuple[np.ndarray, IUV]:
     """(rgb (H, W, 3) linear, composited over the view's background; the view's exact IUV)."""
-    from diffav.render.passes import render_surface
+    from diffav.render.passes import render_film, render_surface
 
-    img = np.array(rs.mi.render(rs.scene, spp=int(plan.spp), seed=int(plan.seed)), dtype=np.float32)
+    img = render_film(rs, plan.spp, plan.seed)
     alpha = np.clip(img[..., 3], 0.0, 1.0)
     # Emitters are hidden, so colour is premultiplied by coverage: composite with the alpha.
     colour = img[..., 4:7] if shading == "albedo" else img[..., :3]
