@@ -213,6 +213,35 @@ def test_fit_recovers_synthetic_body_and_camera(synth, fitted, body):
     assert math.degrees(math.acos(np.clip((np.trace(d) - 1) / 2, -1, 1))) < 8.0
 
 
+def test_closed_form_body_terms_match_the_full_forward(body):
+    """The fit's keypoint model and the surface phase's offset directions
+    (:mod:`diffav.photo.skinning`) give what ``AnnyBody.forward`` gives, to float rounding, with
+    the gradients the fit follows (a random pose and body: a wrong bone, weight or frame would be
+    off by centimetres)."""
+    from diffav.photo.prior import PoseSpace
+    from diffav.photo.skinning import KeypointModel, offset_directions
+
+    g = torch.Generator().manual_seed(4)
+    pose = (torch.randn(1, body.num_joints, 3, generator=g) * 0.3).requires_grad_(True)
+    shape = torch.rand(1, body.shape_dim, generator=g).requires_grad_(True)
+    full = body(pose=pose, shape=shape).joints
+    mine = KeypointModel(body)(pose, shape)
+    assert float((full - mine).abs().max()) < 2e-6
+    w = torch.randn(full.shape, generator=g)
+    gp_full, gs_full = torch.autograd.grad((full * w).sum(), (pose, shape))
+    gp, gs = torch.autograd.grad((mine * w).sum(), (pose, shape))
+    assert torch.allclose(gp, gp_full, atol=1e-5, rtol=1e-4) and torch.allclose(gs, gs_full, atol=1e-5, rtol=1e-4)
+
+    normals = PoseSpace(body).rest_normals
+    off0 = torch.randn(1, body.num_vertices, 3, generator=g) * 0.01
+    d = torch.randn(body.num_vertices, generator=g) * 0.02
+    with torch.no_grad():
+        p, s = pose.detach(), shape.detach()
+        want = body(pose=p, shape=s, offsets=off0 + (d[:, None] * normals)[None]).vertices[0]
+        got = body(pose=p, shape=s, offsets=off0).vertices[0] + d[:, None] * offset_directions(body, p, s, normals)
+    assert float((want - got).abs().max()) < 2e-6
+
+
 def test_partial_maps_never_take_background(synth, fitted, body):
     from diffav.photo.partial import photo_partial_maps
 

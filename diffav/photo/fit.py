@@ -148,7 +148,10 @@ class _Objective:
     """Keypoint, prior and (optionally) silhouette terms of one photo."""
 
     def __init__(self, body, space: PoseSpace, keypoints: np.ndarray, K: np.ndarray, height_px: float, cfg: FitConfig):
+        from diffav.photo.skinning import KeypointModel
+
         self.body, self.space, self.cfg = body, space, cfg
+        self.keypoint_model = KeypointModel(body)
         dt = body.dtype
         self.kp = torch.as_tensor(keypoints[:, :2], dtype=dt)
         self.conf = torch.as_tensor(keypoints[:, 2], dtype=dt)
@@ -160,6 +163,15 @@ class _Objective:
         out = self.body(pose=pose, shape=shape, offsets=offsets)
         R, t = self.space.camera_rt(st)
         return out, R, t
+
+    def joints(self, st: FitState, local: torch.Tensor | None = None) -> torch.Tensor:
+        """(K, 3) world keypoints of the state without the mesh (:class:`KeypointModel`);
+        ``local`` (1, K, 3): its :meth:`~KeypointModel.local_joints`, when pose and shape are
+        held (only the global orientation then moves them)."""
+        pose = self.space.pose(st)
+        if local is None:
+            return self.keypoint_model(pose, self.space.shape(st))[0]
+        return self.keypoint_model.orient(local, pose[:, 0])[0]
 
     def keypoint_term(self, joints: torch.Tensor, R, t) -> torch.Tensor:
         px = project(joints, self.K, R, t)
@@ -193,16 +205,20 @@ def camera_of(space: PoseSpace, st: FitState, K: np.ndarray, width: int, height:
 
 
 def fit_keypoints(obj: _Objective, st: FitState, cfg: FitConfig) -> FitState:
-    """The camera and global orientation alone, then everything, to the keypoints."""
+    """The camera and global orientation alone, then everything, to the keypoints. Neither
+    stage needs the mesh: the keypoints come from :class:`KeypointModel`, and while only the
+    camera moves, from the body's keypoints computed once and turned by the global orientation."""
     st.requires_grad_(False)
     groups = st.groups()
     for p in groups["camera"]:
         p.requires_grad_(True)
     opt = _adam(groups["camera"], cfg.lr)
+    with torch.no_grad():  # pose and shape are held: the keypoints before the global orientation too
+        local = obj.keypoint_model.local_joints(obj.space.pose(st), obj.space.shape(st))
     for _ in range(cfg.camera_iters):
         opt.zero_grad()
-        out, R, t = obj.forward(st)
-        loss = obj.keypoint_term(out.joints[0], R, t) + obj.prior_term(st, with_pose=False)
+        R, t = obj.space.camera_rt(st)
+        loss = obj.keypoint_term(obj.joints(st, local), R, t) + obj.prior_term(st, with_pose=False)
         loss.backward()
         opt.step()
     st.requires_grad_(True)
@@ -211,8 +227,8 @@ def fit_keypoints(obj: _Objective, st: FitState, cfg: FitConfig) -> FitState:
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(cfg.keypoint_iters, 1), eta_min=cfg.lr * 0.1)
     for _ in range(cfg.keypoint_iters):
         opt.zero_grad()
-        out, R, t = obj.forward(st)
-        loss = obj.keypoint_term(out.joints[0], R, t) + obj.prior_term(st)
+        R, t = obj.space.camera_rt(st)
+        loss = obj.keypoint_term(obj.joints(st), R, t) + obj.prior_term(st)
         loss.backward()
         opt.step()
         sched.step()

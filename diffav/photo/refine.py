@@ -171,6 +171,7 @@ def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
     by the differentiable silhouette at (up to) the photo's own resolution. Returns (vertices
     (V, 3), offsets (V, 3), rest vertices, info)."""
     from diffav.photo.prior import PoseSpace
+    from diffav.photo.skinning import offset_directions
     from diffav.registration.surface import uniform_laplacian
 
     cam, m, outline, index = silhouette_setup(avatar, mask, camera, cfg.surface_res, 0.04, cfg.spp)
@@ -187,9 +188,12 @@ def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
     px = abs(float(cam.t[2])) / float(cam.K[0, 0])
     losses, ious = [], []
     best = (float("inf"), None)
+    with torch.no_grad():  # pose and shape are held: each vertex moves along one direction
+        base = body(pose=pose, shape=shape, offsets=offsets0).vertices[0]
+        along = offset_directions(body, pose, shape, normals)
     for i in range(cfg.surface_iters):
         opt.zero_grad()
-        v = body(pose=pose, shape=shape, offsets=offsets0 + (d[:, None] * normals)[None]).vertices[0]
+        v = base + d[:, None] * along  # = body(pose, shape, offsets0 + d n).vertices[0]
         sil = outline(v[index].float(), seed=1000 + i)
         sil_loss = (sil - m).pow(2).sum() / area
         reg = cfg.surface_smooth * (torch.sparse.mm(L, d[:, None]) / px).pow(2).mean() + (d / cfg.surface_std).pow(2).mean() * 1e-3

@@ -1,0 +1,123 @@
+"""Closed forms of the Anny body for the loops of the photo fit and its refinement, which
+evaluate it hundreds of times where a full ``AnnyBody.forward`` (blending and skinning all of
+its ~14 000 vertices, then regressing the keypoints from them) does far more than they need:
+
+- :class:`KeypointModel`: the keypoints alone. A keypoint is a fixed blend of skinned vertices,
+  so it is a blend of bone transforms applied to a few summed vectors that are linear in the
+  phenotypes' blend coefficients (summed once); the bone chain and the blend coefficients are
+  still Anny's own functions.
+- :func:`offset_directions`: with pose and shape held, a skinned vertex moves linearly with its
+  rest-pose offset, so an offset along the rest normal moves it along one fixed direction.
+
+Both equal ``AnnyBody.forward`` up to float rounding (tests/test_photo.py checks them).
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+class KeypointModel:
+    """``body(pose, shape).joints`` without the mesh.
+
+    A keypoint is a fixed blend of skinned vertices, a skinned vertex a blend of bone transforms
+    applied to its rest position, and a rest position linear in the blend coefficients; so
+
+        joint_k = sum_j T_j [A_kj; a_kj],   A_kj = A0_kj + sum_c coeff_c Ac_ckj
+
+    with T_j (3, 4) the skinning transform of bone j, A0, Ac the regressor-and-skin-weighted
+    template and blend shapes and a_kj the weight bone j has in keypoint k. A0, Ac and a are
+    summed once (float64); an iteration then costs a (C x K J) product instead of blending and
+    skinning every vertex.
+
+    Args:
+        body: the :class:`~diffav.body.anny_body.AnnyBody`.
+    """
+
+    def __init__(self, body):
+        m = body._anny
+        self.body = body
+        W = body._keypoints.regression_weights.double()  # (K, V) dense, but some 16 000 non-zeros
+        K, J, C = W.shape[0], body.num_joints, m.blendshapes.shape[0]
+        k, v = torch.nonzero(W, as_tuple=True)
+        verts, col = torch.unique(v, return_inverse=True)  # the regressor's vertices; n's column
+        # (S, 1 + C, 3): their template positions and blend shapes
+        shapes = torch.cat([m.template_vertices[verts, None], m.blendshapes[:, verts].permute(1, 0, 2)], 1).double()
+        bones, weights = m.vertex_bone_indices[v].long(), m.vertex_bone_weights[v].double()  # (n, slots)
+        # (K J, S) sparse: the weight keypoint k gives vertex s through bone j
+        rows = (k[:, None] * J + bones).reshape(-1)
+        vals = (W[k, v][:, None] * weights).reshape(-1)
+        cols = col[:, None].expand_as(bones).reshape(-1)
+        keep = vals != 0
+        M = torch.sparse_coo_tensor(torch.stack([rows[keep], cols[keep]]), vals[keep], (K * J, len(verts)), check_invariants=False)
+        A = torch.sparse.mm(M.coalesce(), shapes.reshape(len(verts), -1))
+        a = torch.zeros(K * J, dtype=torch.float64).index_add_(0, rows[keep], vals[keep])
+        A = A.reshape(K, J, C + 1, 3)
+        self.A0 = A[:, :, 0].to(body.dtype)  # (K, J, 3)
+        self.Ac = A[:, :, 1:].permute(2, 0, 1, 3).contiguous().to(body.dtype)  # (C, K, J, 3)
+        self.a = a.reshape(K, J).to(body.dtype)  # (K, J)
+
+    def rest_bone_poses(self, coeffs: torch.Tensor) -> torch.Tensor:
+        """(B, J, 4, 4) Anny's rest bone poses of blend coefficients (B, C): its rest model
+        without the rest vertices (the cached-orientation variant Anny ships with)."""
+        import roma
+
+        from anny.skinning.skinning import apply_linear_blendshape
+
+        m = self.body._anny
+        if m.bone_orientation != "cached":  # the rest model needs the vertices: take Anny's
+            return m.get_rest_model(coeffs)["rest_bone_poses"]
+        heads = apply_linear_blendshape(m.template_bone_heads, m.bone_heads_blendshapes, coeffs)
+        M = m.bone_template_orientation_matrices[None] + torch.einsum("ba,akij->bkij", coeffs, m.bone_orientation_blendshapes)
+        orientation = roma.special_procrustes(M)
+        if m.rest_orientation_refiner is not None:
+            orientation = m.rest_orientation_refiner(orientation, heads)
+        poses = roma.Rigid(linear=orientation, translation=heads).to_homogeneous()
+        if m.root_identity_orientation:
+            poses[:, 0, :3, :3] = torch.eye(3, device=poses.device, dtype=poses.dtype)
+        return poses
+
+    def local_joints(self, pose: torch.Tensor, shape: torch.Tensor) -> torch.Tensor:
+        """(B, K, 3) keypoints in Anny's axes before the global orientation (which does not
+        move them relative to each other): pose (B, J, 3), shape (B, 6) phenotypes."""
+        m, body = self.body._anny, self.body
+        B = pose.shape[0]
+        coeffs = m._get_phenotype_blendshape_coefficients(
+            shape,
+            torch.zeros(B, len(m.local_change_labels), dtype=body.dtype, device=shape.device),
+            torch.zeros(B, len(m.facial_action_labels), dtype=body.dtype, device=shape.device),
+        )
+        T, _ = m.get_bone_transforms(body._deltas(pose), self.rest_bone_poses(coeffs).expand(B, -1, 4, 4))
+        A = self.A0 + torch.einsum("bc,ckjd->bkjd", coeffs, self.Ac)  # (B, K, J, 3)
+        return torch.einsum("bjrd,bkjd->bkr", T[..., :3, :3], A) + torch.einsum("bjr,kj->bkr", T[..., :3, 3], self.a)
+
+    def orient(self, local: torch.Tensor, root: torch.Tensor) -> torch.Tensor:
+        """(B, K, 3) world keypoints of :meth:`local_joints` under the world global orientation
+        ``root`` (B, 3), as ``AnnyBody.forward`` applies it."""
+        import roma
+
+        global_rot = roma.rotvec_to_rotmat(root) @ self.body.anny_to_world
+        return local @ global_rot.transpose(1, 2)
+
+    def __call__(self, pose: torch.Tensor, shape: torch.Tensor) -> torch.Tensor:
+        """(B, K, 3) world keypoints: ``body(pose=pose, shape=shape).joints``."""
+        return self.orient(self.local_joints(pose, shape), pose[:, 0])
+
+
+def offset_directions(body, pose: torch.Tensor, shape: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+    """(V, 3) how far each posed world vertex moves per metre of rest-pose offset along
+    ``normals`` (V, 3, world frame, as ``offsets`` are given to ``AnnyBody.forward``), for pose
+    (1, J, 3) and shape (1, 6): with pose and shape held, ``body(pose, shape, offsets0 + d[:, None]
+    * normals).vertices[0]`` is ``body(pose, shape, offsets0).vertices[0] + d[:, None] * this``.
+    Linear blend skinning maps a rest offset o (Anny axes) to sum_i w_i R_i o, and Anny's
+    forward takes world offsets to Anny axes (C^T) and the skinned result back (G)."""
+    import roma
+
+    m = body._anny
+    C = body.anny_to_world
+    rest = body.rest_model(shape)
+    T, _ = m.get_bone_transforms(body._deltas(pose), rest["rest_bone_poses"])
+    R = T[0, :, :3, :3]  # (J, 3, 3)
+    B = (m.vertex_bone_weights.to(R.dtype)[..., None, None] * R[m.vertex_bone_indices.long()]).sum(1)  # (V, 3, 3)
+    G = roma.rotvec_to_rotmat(pose[0, 0]) @ C  # Anny -> world, then the global orientation
+    return ((normals.to(R.dtype) @ C)[:, None, :] * B).sum(-1) @ G.T
