@@ -232,8 +232,8 @@ def test_ground_truth_maps_reproduce_the_photo(body, backend):
     of pose, shape, offsets, texture orientation or colour space between photo and avatar."""
     import cv2
 
-    from diffav.demo import DemoSettings, render_photo, synthetic_subject
     from diffav.avatar.rerender import rerender_check
+    from diffav.demo import DemoSettings, render_photo, synthetic_subject
 
     cfg = DemoSettings(res=128, spp=4, gt_uv_res=128, scan_texture_res=256)
     subj, scan = synthetic_subject(body, cfg)

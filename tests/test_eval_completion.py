@@ -330,7 +330,9 @@ def test_benchmark_script_appends_a_section(tiny_dataset, tiny_models, tmp_path)
     spec = importlib.util.spec_from_file_location("eval_completion", Path(__file__).resolve().parents[1] / "eval" / "eval_completion.py")
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
-    from bench_render import HEAD  # eval/ is on sys.path now: the scripts share their section writer
+    from bench_render import (
+        HEAD,  # eval/ is on sys.path now: the scripts share their section writer
+    )
 
     bench = tmp_path / "BENCHMARKS.md"
     bench.write_text(HEAD)

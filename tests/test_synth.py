@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from diffav.data.synth.writer import FILES
 from diffav.core.labels import GARMENT_LABELS
+from diffav.data.synth.writer import FILES
 
 UV, TEX, SEED = 128, 256, 7
 COMPARED = ("scan.obj", "scan.png", "scan_face_labels.npy", "gt_texture.png", "gt_segmentation.png", "registration.npz")

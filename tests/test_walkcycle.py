@@ -212,8 +212,8 @@ def _repose_walk(body, monkeypatch, tmp_path):
 
 
 def test_repose_walk_plays_the_shipped_cycle(body, monkeypatch, tmp_path):
-    from diffav.photo.animate import REPOSE_FRAMES
     from diffav.anim.walkcycle import walk_poses
+    from diffav.photo.animate import REPOSE_FRAMES
 
     poses, pose = _repose_walk(body, monkeypatch, tmp_path)
     assert poses.shape == (REPOSE_FRAMES, body.num_joints, 3)

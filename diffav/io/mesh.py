@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
+from diffav.core.mesh import RenderMesh
 from diffav.errors import InputError
 from diffav.io.images import read_image, srgb_to_linear
-from diffav.core.mesh import RenderMesh
 
 log = logging.getLogger(__name__)
 

@@ -2,7 +2,7 @@
 ground truth. Build it with ``diffav dataset build`` (:func:`build_dataset`); read it with
 :class:`diffav.data.dataset.torch_dataset.CompletionDataset`."""
 
-from diffav.data.dataset.run import build_dataset, format_summary
 from diffav.data.dataset.config import BuildConfig, RunOptions, parse_shard
+from diffav.data.dataset.run import build_dataset, format_summary
 
 __all__ = ["BuildConfig", "RunOptions", "build_dataset", "format_summary", "parse_shard"]
