@@ -290,3 +290,18 @@ def test_subcommand_help_shows_the_summary_not_the_attribute_list(capsys):
     out = capsys.readouterr().out
     assert "Photo -> avatar on a synthetic person" in out and "--seed" in out
     assert "Attributes:" not in out
+
+
+def test_train_takes_a_stage_or_a_preset_name(capsys, tmp_path):
+    """``diffav train texture-tiny``: a preset name picks its stage (the presets are package code,
+    so this works from an installed wheel); a preset of another stage is refused in one line."""
+    from diffav.cli.main import main
+
+    none = str(tmp_path / "none")
+    assert main(["train", "texture-tiny", "--data", none, "--out", str(tmp_path)]) == 2
+    assert "no dataset manifest" in capsys.readouterr().err  # got past the preset, to the data
+    assert main(["train", "texture-tiny", "--data", none, "--out", str(tmp_path), "--config", "segmentation-tiny"]) == 2
+    assert "trains the segmentation stage, not texture" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["train", "length", "--data", none, "--out", str(tmp_path)])  # train/train_length.py's, not a completion stage
+    assert e.value.code == 2

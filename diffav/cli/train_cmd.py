@@ -55,13 +55,13 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
     def run(a) -> int:
-        from diffav.completion.presets import PRESETS, preset
+        from diffav.completion.presets import preset
         from diffav.completion.training import train_stage, with_overrides
         from diffav.errors import InputError
 
+        stage = preset(a.stage).stage  # a stage name is also the name of its default preset
         name = a.config or a.stage
         cfg = preset(name)
-        stage = a.stage if a.stage not in PRESETS or a.config else cfg.stage
         if cfg.stage != stage:
             raise InputError(f"preset {name!r} trains the {cfg.stage} stage, not {stage}")
         cfg = with_overrides(cfg, **parse_overrides(a.set))
