@@ -306,7 +306,7 @@ def complete_avatar(body, completer, ph, mask, fit, partial, method: str):
     completion = complete_maps(completer, partial, cfg.completion)
     seconds = time.perf_counter() - t0
     avatar = assemble_avatar(body, completion, shape=fit.shape, pose=fit.pose, texture_size=cfg.texture_size)
-    avatar = photo_texture(avatar, ph, mask, body, fit, completion.photo_gain)
+    avatar = photo_texture(avatar, ph, mask, body, fit, completion)
     consistency = garment_consistency_of(avatar, completion, partial, completer.ctx)
     return SimpleNamespace(fit=fit, avatar=avatar, completion=completion, partial=partial, completer=completer,
                            consistency=consistency), seconds

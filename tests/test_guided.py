@@ -151,3 +151,21 @@ def test_guided_is_an_option_of_the_job():
     with pytest.raises(InputError) as e:
         PhotoAvatarConfig(photo="p.png", completion="guide").validate()
     assert "\n" not in str(e.value) and "guided" in str(e.value) and "model" in str(e.value)
+
+
+def test_label_gains_undo_each_garments_own_darkening(ctx):
+    """The network brightens skin more than the top (as it does on the outdoor photos): each label
+    gets its own grey gain, and the export texture's gain map follows the labels."""
+    from diffav.completion.guided import gain_map, label_gains
+    from diffav.io.images import linear_to_srgb, srgb_to_linear
+
+    seen = _front(ctx)
+    seg = np.where(ctx.layout, _label("upper"), 0)
+    seg[_part(ctx, "head")] = _label("skin")
+    net = np.full((R, R, 3), 0.6, np.float32)
+    photo = linear_to_srgb(srgb_to_linear(net) * np.where(seg == _label("skin"), 0.4, 0.8)[..., None]).astype(np.float32)
+    table = label_gains(net, np.where(seen[..., None], photo, 0), seen, seg, ctx.layout, len(ctx.labels))
+    np.testing.assert_allclose(table[_label("skin")], 2.5, rtol=1e-3)
+    np.testing.assert_allclose(table[_label("upper")], 1.25, rtol=1e-3)
+    big = gain_map(table, seg, 4 * R)
+    assert big.shape == (4 * R, 4 * R, 3) and set(np.unique(big[..., 0]).round(3)) <= {2.5, 1.25, round(float(table[0, 0]), 3)}

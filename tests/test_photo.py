@@ -385,7 +385,7 @@ def test_every_completion_option_completes_the_photo_partial(synth, fitted, body
     assert np.isfinite(tex).all() and 0 <= tex.min() and tex.max() <= 1
     if method != "model":
         seen = partial.visibility & ctx.layout
-        photo = partial.texture if c.photo_gain is None else apply_gain(partial.texture, c.photo_gain)  # guided: the photo's exposure corrected
+        photo = partial.texture if c.photo_gain is None else apply_gain(partial.texture, c.photo_gain[seg])  # guided: the exposure corrected
         assert np.abs(tex[:, seen] - photo[seen].T).max() < 1e-5
         # Unseen texels are filled by the baseline, not left at the partial map's zeros.
         unseen = ctx.layout & ~partial.visibility

@@ -20,12 +20,14 @@ Segmentation (:func:`guided_labels`), on top of the network's:
 4. the back of the head is hair: an unseen head texel labelled face behind the middle of the head
    (in the rest pose) becomes hair when the photo saw hair, else skin.
 
-Exposure (:func:`exposure_gain`): the photo's colours are first multiplied, in linear RGB, by the
-one gain (the same for the three channels, by default) that takes its seen texels to the
-network's output on the same texels. The photo is lit
-(an outdoor sun, a camera's exposure and white balance); the network, trained on studio-lit
-renders with albedo targets, outputs albedo. Without it the prior copies the photo's lighting all
-round the body, and the photo's own texels disagree in brightness with everything invented.
+Exposure (:func:`label_gains`): the photo's colours are first multiplied, in linear RGB, by a grey
+gain per garment label that takes its seen texels to the network's output on the same texels.
+The photo is lit (an outdoor sun, a camera's exposure); the network, trained on studio-lit renders
+with albedo targets, outputs albedo, and undoes the lighting of skin, hair and clothes to different
+degrees. Measured on seed-30 subject 0 (tuning only) under the outdoor light: true albedo
+L* 66 / 69 (skin / top), the photo's seen texels 39 / 44, the network's 55 / 52; without a gain the
+prior copies the photo's lighting all round the body and loses 1.6 dB of unseen-view PSNR to the
+network; one gain for the whole photo still 0.8 dB.
 
 Texture (:func:`guided_texture`), for each garment label L of that segmentation, over its unseen
 texels U (in CIELAB, against the photo's seen texels S of L):
@@ -69,8 +71,9 @@ class GuideConfig:
         wrist and the ankle themselves are left out, where a fit a few pixels off sees the hand or
         the shoe.
     limb_mirror: rule 2 on (off: the network's limb labels).
-    exposure: "grey" (one gain for all channels: the exposure), "rgb" (per channel: the exposure
-        and the white balance) or "none" (the photo's colours as they are); see :func:`exposure_gain`.
+    exposure: "label" (a grey gain per garment label, :func:`label_gains`), "grey" (one gain for
+        the photo), "rgb" (one per channel: the exposure and the white balance) or "none" (the
+        photo's colours as they are); see :func:`exposure_gain`.
     """
 
     keep_delta_e: float = 8.0
@@ -82,7 +85,7 @@ class GuideConfig:
     distal_share: float = 0.5
     test_band: tuple[float, float] = (20.0, 60.0)
     limb_mirror: bool = True
-    exposure: str = "grey"
+    exposure: str = "label"
 
 
 # The exposure gain is held to this range (a photo 3x under- or 2x over-exposed at most).
@@ -261,8 +264,22 @@ def exposure_gain(network_texture, partial_texture, seen, layout, limits: tuple[
     return np.clip(np.median(net[ok] / pho[ok], 0), *limits).astype(np.float32)
 
 
+def label_gains(network_texture, partial_texture, seen, labels, layout, num_labels: int, min_seen: int = 20,
+                limits: tuple[float, float] = GAIN_LIMITS) -> np.ndarray:
+    """(L, 3) float32 grey linear-RGB gain per garment label: :func:`exposure_gain` (``grey``) over
+    the seen texels of each label with at least ``min_seen`` of them, the whole photo's gain for the
+    others. labels (R, R) int; the rest as :func:`exposure_gain`."""
+    seen = np.asarray(seen, bool) & np.asarray(layout, bool)
+    lab = np.asarray(labels)
+    table = np.tile(exposure_gain(network_texture, partial_texture, seen, layout, limits, grey=True), (num_labels, 1))
+    for k in range(1, num_labels):
+        if (seen & (lab == k)).sum() >= min_seen:
+            table[k] = exposure_gain(network_texture, partial_texture, seen & (lab == k), layout, limits, grey=True)
+    return table
+
+
 def apply_gain(srgb, gain) -> np.ndarray:
-    """(..., 3) sRGB in [0, 1] times a (3,) linear-RGB gain, back in sRGB, clipped."""
+    """(..., 3) sRGB in [0, 1] times a linear-RGB gain ((3,) or per texel (..., 3)), back in sRGB, clipped."""
     from diffav.io.images import linear_to_srgb, srgb_to_linear
 
     return np.clip(linear_to_srgb(srgb_to_linear(np.clip(np.asarray(srgb, np.float32), 0, 1)) * np.asarray(gain, np.float32)), 0, 1).astype(np.float32)
@@ -270,14 +287,28 @@ def apply_gain(srgb, gain) -> np.ndarray:
 
 def guided_completion(network_texture, network_labels, partial_texture, partial_labels, seen, ctx: UVContext,
                       cfg: GuideConfig = GuideConfig(), details: dict | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Exposure, labels, then texture: (R, R, 3) / (R, R) network outputs and photo maps ->
-    (texture (R, R, 3) float32, labels (R, R) int64, the photo's gain (3,): the seen texels of the
-    texture are the photo's times that gain, and so must be the photo's colours pasted later)."""
+    """Labels, exposure, then texture: (R, R, 3) / (R, R) network outputs and photo maps ->
+    (texture (R, R, 3) float32, labels (R, R) int64, the photo's gain per label (L, 3) linear RGB:
+    the seen texels of the texture are the photo's times their label's gain, and so must be the
+    photo's colours pasted later, :func:`gain_map`)."""
     seg = guided_labels(network_labels, partial_labels, seen, ctx, cfg)
-    if cfg.exposure not in ("grey", "rgb", "none"):
-        raise ValueError(f"exposure must be grey, rgb or none, got {cfg.exposure!r}")
-    gain = np.ones(3, np.float32)
-    if cfg.exposure != "none":
-        gain = exposure_gain(network_texture, partial_texture, seen, ctx.layout, grey=cfg.exposure == "grey")
-    part = apply_gain(partial_texture, gain)
-    return guided_texture(network_texture, part, seen, seg, ctx, cfg, details), seg, gain
+    if cfg.exposure not in ("label", "grey", "rgb", "none"):
+        raise ValueError(f"exposure must be label, grey, rgb or none, got {cfg.exposure!r}")
+    n = ctx.num_labels
+    if cfg.exposure == "label":
+        table = label_gains(network_texture, partial_texture, seen, seg, ctx.layout, n, cfg.min_seen)
+    elif cfg.exposure == "none":
+        table = np.ones((n, 3), np.float32)
+    else:
+        table = np.tile(exposure_gain(network_texture, partial_texture, seen, ctx.layout, grey=cfg.exposure == "grey"), (n, 1))
+    part = apply_gain(partial_texture, table[seg])
+    return guided_texture(network_texture, part, seen, seg, ctx, cfg, details), seg, table
+
+
+def gain_map(table, labels, size: int) -> np.ndarray:
+    """(T, T, 3) per-texel gain at the export texture's size T from a per-label table (L, 3) and
+    the completed labels (R, R) (nearest: a texel takes its label's gain)."""
+    import cv2
+
+    lab = cv2.resize(np.asarray(labels).astype(np.uint8), (size, size), interpolation=cv2.INTER_NEAREST)
+    return np.asarray(table, np.float32)[lab]

@@ -123,9 +123,9 @@ class Completion:
 
     texture (3, R, R) float in [0, 1] (sRGB, as stored in textures); segmentation (R, R) int64
     labels; segmentation_colors (3, R, R); displacement (3, R, R) metres in the (tangent,
-    bitangent, normal) frame of the average body. photo_gain: (3,) linear-RGB gain the completion
-    applied to the photo's colours (``--completion guided``), which the photo's colours pasted on
-    the seen texels must get too; None: none.
+    bitangent, normal) frame of the average body. photo_gain: (L, 3) linear-RGB gain per garment
+    label the completion applied to the photo's colours (``--completion guided``), which the
+    photo's colours pasted on the seen texels must get too; None: none.
     """
 
     texture: torch.Tensor

@@ -292,20 +292,21 @@ def garment_consistency_of(avatar, completion, partial, ctx) -> dict:
     return garment_consistency(np.clip(tex, 0, 1), completion.segmentation.cpu().numpy(), partial.visibility > 0.5, ctx.layout)
 
 
-def photo_texture(avatar, photo, mask, body, fit, gain=None):
+def photo_texture(avatar, photo, mask, body, fit, completion=None):
     """The avatar with the photo's own colours on the texels it sees, at the export texture's
-    resolution (the completion works at its UV resolution, far coarser than most photos); with
-    ``gain`` ((3,) linear RGB, the completion's ``photo_gain``) those colours get the exposure the
-    completion gave them."""
+    resolution (the completion works at its UV resolution, far coarser than most photos); when the
+    ``completion`` carries a ``photo_gain`` (``--completion guided``), those colours get the
+    exposure the completion gave them."""
     from dataclasses import replace
 
     from diffav.photo.partial import composite_visible, photo_partial_maps
 
     # Through the avatar's own (clothed) surface, so that its re-render lines up with the photo.
     hi = photo_partial_maps(photo.srgb, mask, body, avatar.vertices, fit.camera, avatar.texture.shape[0])
-    if gain is not None:
-        from diffav.completion.guided import apply_gain
+    if completion is not None and completion.photo_gain is not None:
+        from diffav.completion.guided import apply_gain, gain_map
 
+        gain = gain_map(completion.photo_gain, completion.segmentation.cpu().numpy(), hi.texture.shape[0])
         hi = replace(hi, texture=np.where(hi.visibility[..., None], apply_gain(hi.texture, gain), 0.0).astype(np.float32))
     return replace(avatar, texture=composite_visible(avatar.texture, hi))
 
@@ -458,7 +459,7 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
                          completer.uv_res, labels)
         completion = st.run("completion", complete_maps, completer, partial, cfg.completion)
         avatar = st.run("assemble", assemble_avatar, body, completion, shape=fit.shape, pose=fit.pose, texture_size=cfg.texture_size)
-        avatar = st.run("photo texture", photo_texture, avatar, photo, evidence.mask, body, fit, completion.photo_gain)
+        avatar = st.run("photo texture", photo_texture, avatar, photo, evidence.mask, body, fit, completion)
         mesh, _ = avatar_render_mesh(avatar)
         rerender = st.run("re-render", rerender_flat, mesh, fit.camera, photo.srgb, evidence.mask, cfg.spp)
         refined = None
