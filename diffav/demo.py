@@ -66,28 +66,28 @@ HIPS = ("left_hip", "right_hip")
 
 @dataclass
 class DemoSettings:
-    """Everything the demo does; resolutions in pixels, angles in degrees.
+    """Photo -> avatar on a synthetic person: render its photo, run it through the photo job as a user's photo (MediaPipe, garment parser, default focal length), and check the avatar against the photo and the ground truth.
 
     Attributes:
         out: output folder.
-        seed, index: the synthetic subject (``diffav synth scans`` draws subject ``index`` of
-            ``seed`` the same way).
-        models: folder with the three ``<stage>.safetensors``; None for the shipped models.
-        oracle: give the photo job the ground truth's mask, keypoints, garment labels and focal
-            length instead of MediaPipe, the garment parser and the default focal length.
-        refine: run the photo job's ``--refine``.
-        res: photo size.
+        seed: seed of the synthetic subject (and of its photo's lighting).
+        index: subject number within the seed ('diffav synth scans' draws subject INDEX of SEED the same way).
+        models: folder holding texture/segmentation/displacement.safetensors; omit for the shipped models.
+        oracle: give the photo job the ground truth's mask, keypoints, garment labels and focal length instead of MediaPipe, the garment parser and the default focal length (an upper bound; the report says "oracle").
+        refine: refine the avatar against its photo (the photo job's --refine; about 30 s more).
+        res: photo size, pixels.
         views: turntable frames.
-        spp: path-tracing samples per pixel of the photo and of the novel views (truth and avatar
-            alike); the photo job renders its re-render and turntable at its own default, as
-            it would for a user.
-        turntable_res: size of the turntable frames and novel views.
+        spp: path-tracing samples per pixel of the photo and of the novel views (truth and avatar alike); the photo job renders its re-render and turntable at its own default, as it would for a user.
+        turntable_res: size of the turntable frames and novel views, pixels.
         texture_size: side of the exported texture, texels.
-        yaw: photo camera azimuth, 0 facing the subject.
-        novel_yaws: novel-view cameras, relative to the photo's.
-        keypoint_iters, silhouette_iters, silhouette_res: the photo job's body fit (its defaults).
-        gt_uv_res, scan_texture_res: the synthetic subject's ground-truth maps and scan texture.
-        progress: a progress bar over the stages.
+        yaw: photo camera azimuth, degrees; 0 faces the subject.
+        novel_yaws: novel-view cameras, degrees, relative to the photo's.
+        keypoint_iters: the photo job's keypoint-fit iterations (its default).
+        silhouette_iters: the photo job's silhouette-fit iterations (its default).
+        silhouette_res: the photo job's silhouette-fit resolution, pixels (its default).
+        gt_uv_res: size of the synthetic subject's ground-truth UV maps.
+        scan_texture_res: size of the synthetic subject's scan texture.
+        progress: show a progress bar over the stages.
     """
 
     out: str = "demo_out"

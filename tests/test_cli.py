@@ -221,7 +221,7 @@ def test_output_files_are_not_private(capsys, files, tmp_path):
 
 def _subprocess(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
-    return subprocess.run([str(DIFFAV), *args], cwd=cwd, capture_output=True, text=True, timeout=120, env=env)
+    return subprocess.run([str(DIFFAV), *args], check=False, cwd=cwd, capture_output=True, text=True, timeout=120, env=env)
 
 
 @pytest.mark.skipif(not DIFFAV.is_file(), reason="the diffav script is not installed in this environment")
@@ -302,6 +302,32 @@ def test_train_takes_a_stage_or_a_preset_name(capsys, tmp_path):
     assert "no dataset manifest" in capsys.readouterr().err  # got past the preset, to the data
     assert main(["train", "texture-tiny", "--data", none, "--out", str(tmp_path), "--config", "segmentation-tiny"]) == 2
     assert "trains the segmentation stage, not texture" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as e:
-        main(["train", "length", "--data", none, "--out", str(tmp_path)])  # train/train_length.py's, not a completion stage
-    assert e.value.code == 2
+    # train/train_length.py's, not a completion stage
+    assert main(["train", "length", "--data", none, "--out", str(tmp_path)]) == 2
+
+
+def test_train_preset_fields_are_options(capsys, tmp_path, monkeypatch):
+    """Every TrainConfig field is an option defaulting to the preset's value; the library gets
+    a plain TrainConfig; the stage is the preset's; the old --set still works, with a warning."""
+    from diffav.completion import training
+    from diffav.cli.main import main
+    from diffav.completion.presets import preset
+
+    got = []
+    monkeypatch.setattr(training, "train_stage", lambda cfg, data, out, progress: got.append((cfg, data, out, progress)) or
+                        {"stage": cfg.stage, "steps": cfg.steps, "wall_time_s": 0.0, "losses": {}})
+    d, o = str(tmp_path / "d"), str(tmp_path / "o")
+    assert main(["train", "texture-tiny", "--data", d, "--out", o, "--steps", "7", "--weights.dssim", "0", "--no-progress"]) == 0
+    cfg, data, out, progress = got.pop()
+    assert type(cfg) is training.TrainConfig and (data, out, progress) == (d, o, False)
+    assert cfg == training.replace(preset("texture-tiny"), steps=7, weights=training.replace(preset("texture-tiny").weights, dssim=0.0))
+    capsys.readouterr()
+    assert main(["train", "texture-tiny", "--data", d, "--out", o, "--stage", "segmentation"]) == 2  # not an option
+    assert not got
+    capsys.readouterr()
+    assert main(["train", "segmentation", "--data", d, "--out", o, "--set", "batch_size=3", "--set", "betas=(0.0, 0.99)"]) == 0
+    cfg = got.pop()[0]
+    assert (cfg.stage, cfg.batch_size, cfg.betas, cfg.width) == ("segmentation", 3, (0.0, 0.99), preset("segmentation").width)
+    assert "--set is deprecated" in capsys.readouterr().err
+    assert main(["train", "segmentation", "--data", d, "--out", o, "--set", "bogus=1"]) == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == "diffav: error: unknown training setting(s): bogus"

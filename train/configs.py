@@ -1,43 +1,4 @@
-"""Named training presets, one per completion stage (plus tiny ones for smoke tests).
+"""The named training presets; they live in :mod:`diffav.completion.presets` (package code, so
+``diffav train`` finds them in an installed wheel). Edit them there."""
 
-The loss weights are the paper's lambda_1..4 (GAN, L1, VGG-19 perceptual, DSSIM). The shipped
-models were trained with the plain stage presets at 128² UV on a 2-core CPU; ``*-gpu`` presets are
-wider networks for a GPU run.
-"""
-
-from __future__ import annotations
-
-from dataclasses import replace
-
-from diffav.completion.training import LossWeights, TrainConfig
-
-_TINY = {"width": 4, "n_down": 2, "n_res": 1, "critic_width": 8, "critic_layers": 2, "steps": 2, "batch_size": 2,
-         "log_every": 1, "image_every": 1, "ckpt_every": 1}
-
-PRESETS: dict[str, TrainConfig] = {
-    "texture": TrainConfig(stage="texture", weights=LossWeights(gan=1.0, l1=100.0, perceptual=10.0, dssim=50.0)),
-    "segmentation": TrainConfig(stage="segmentation", weights=LossWeights(gan=1.0, l1=100.0)),
-    "displacement": TrainConfig(stage="displacement", weights=LossWeights(gan=1.0, l1=100.0, dssim=50.0)),
-}
-for _stage in list(PRESETS):
-    PRESETS[f"{_stage}-tiny"] = replace(PRESETS[_stage], **_TINY)
-    PRESETS[f"{_stage}-gpu"] = replace(PRESETS[_stage], width=64, n_res=9, critic_width=64, batch_size=16, steps=50_000)
-
-
-# The length network of `diffav edit length` (train/train_length.py): the shipped generators' size,
-# trained on UV-space pairs of generated subjects at other sleeve and trouser lengths. Its output
-# has six channels (texture and label colours), which TensorBoard's image grid cannot show.
-# No critic: on a shared 2-core CPU the critic and its gradient penalty tripled the step time,
-# and the net mostly carries colours a few texels over; a larger step and batch 4 buy more updates.
-PRESETS["length"] = TrainConfig(stage="length", weights=LossWeights(gan=0.0, l1=100.0, dssim=50.0), steps=3000,
-                                batch_size=4, lr=5e-4, max_minutes=45.0, image_every=10**9)
-PRESETS["length-tiny"] = replace(PRESETS["length"], **{**_TINY, "image_every": 10**9}, max_minutes=0.0)
-
-
-def preset(name: str) -> TrainConfig:
-    """The preset called ``name`` (a stage name gives that stage's default)."""
-    from diffav.errors import InputError
-
-    if name not in PRESETS:
-        raise InputError(f"unknown training preset {name!r}; presets: {', '.join(sorted(PRESETS))}")
-    return PRESETS[name]
+from diffav.completion.presets import PRESETS, preset  # noqa: F401  (re-export)

@@ -10,6 +10,7 @@ from typing import Annotated, Union
 import tyro
 
 from diffav.cli.common import parse, run_guarded, setup_logging
+from diffav.demo import DemoSettings
 from diffav.render.job import RenderJobConfig
 
 _MESH_HELP = (
@@ -27,31 +28,6 @@ class RenderCommand(RenderJobConfig):
 
 
 @dataclass
-class DemoConfig:
-    """Photo -> avatar on a synthetic person: render its photo, run it through the photo job as a user's photo (MediaPipe, garment parser, default focal length), and check the avatar against the photo and the ground truth.
-
-    Attributes:
-        out: output folder.
-        seed: seed of the synthetic subject (and of its photo's lighting).
-        models: folder holding texture/segmentation/displacement.safetensors; omit for the shipped models.
-        oracle: give the photo job the ground truth's mask, keypoints, garment labels and focal length (an upper bound; the report says "oracle").
-        refine: refine the avatar against its photo (the photo job's --refine; about 30 s more).
-        res: photo size, pixels.
-        views: turntable frames.
-        spp: path-tracing samples per pixel of the photo and of the novel views against the truth.
-    """
-
-    out: str = "demo_out"
-    seed: int = 0
-    models: str | None = None
-    oracle: bool = False
-    refine: bool = False
-    res: int = 384
-    views: int = 24
-    spp: int = 32
-
-
-@dataclass
 class InfoConfig:
     """Print the Mitsuba backend that diffav would use here, and the default body's statistics."""
 
@@ -65,12 +41,10 @@ def _render(cfg: RenderJobConfig) -> int:
     return 0
 
 
-def _demo(cfg: DemoConfig) -> int:
-    from diffav.avatar.demo import DemoSettings, format_summary, run_demo
+def _demo(cfg: DemoSettings) -> int:
+    from diffav.demo import format_summary, run_demo
 
-    settings = DemoSettings(out=cfg.out, seed=cfg.seed, models=cfg.models, oracle=cfg.oracle, refine=cfg.refine, res=cfg.res,
-                            views=cfg.views, spp=cfg.spp)
-    print(format_summary(run_demo(settings), cfg.out))
+    print(format_summary(run_demo(cfg), cfg.out))
     return 0
 
 
@@ -113,7 +87,7 @@ def _mesh_option_to_positional(args: list[str]) -> list[str]:
 
 COMMANDS = {
     "render": (_render, RenderCommand),
-    "demo": (_demo, DemoConfig),
+    "demo": (_demo, DemoSettings),
     "info": (_info, InfoConfig),
 }
 

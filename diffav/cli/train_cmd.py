@@ -1,23 +1,73 @@
-"""``diffav train STAGE|PRESET --data DIR --out RUN [--config PRESET] [--set NAME=VALUE]``: train
-one completion stage.
+"""``diffav train PRESET --data DIR --out RUN [--steps N ...]``: train one completion stage.
 
-The presets are package code (:mod:`diffav.completion.presets`), so this works from an
-installed wheel; ``train/train.py`` is the same entry point for torchrun, e.g.
-``torchrun --nproc_per_node 2 train/train.py texture --data DIR --out RUN``. Any TrainConfig
-field can be overridden: ``--set steps=500 --set batch_size=4``.
+PRESET names a :mod:`diffav.completion.presets` entry (a stage name is that stage's default
+preset, ``texture-tiny`` a smoke test, ``texture-gpu`` a wide one), and every
+:class:`~diffav.completion.training.TrainConfig` field is an option whose default is the
+preset's value: ``diffav train texture --data D --out R --steps 500 --weights.dssim 0``.
+The presets are package code, so this works from an installed wheel; ``train/train.py`` is the
+same entry point for torchrun: ``torchrun --nproc_per_node 2 train/train.py texture --data D --out R``.
+
+The older ``STAGE --config PRESET`` and ``--set NAME=VALUE`` spellings still work for one
+release, with a line on stderr.
 """
 
 from __future__ import annotations
 
-import argparse
 import ast
 import json
 import sys
+from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Annotated
+
+import tyro
+
+from diffav.completion.presets import PRESETS, preset
+from diffav.completion.stages import STAGES
+from diffav.completion.training import TrainConfig
+
+RESUME_HINT = "the last checkpoint is kept; rerun the same command to resume"
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainCommand(TrainConfig):
+    """Train one completion stage.
+
+    Attributes:
+        data: dataset folder from 'diffav dataset build'.
+        out: run folder (all stages may share one); a checkpoint there is resumed.
+        progress: show a progress bar.
+    """
+
+    # The preset's stage, not an option: another stage under this preset's loss weights is a
+    # different preset.
+    stage: Annotated[str, tyro.conf.Suppress] = "texture"
+    data: str
+    out: str
+    progress: bool = True
+
+    def config(self) -> TrainConfig:
+        """The library config, without the command's own fields."""
+        return TrainConfig(**{f.name: getattr(self, f.name) for f in fields(TrainConfig)})
+
+
+def _describe(name: str, cfg: TrainConfig) -> str:
+    return (f"the {cfg.stage} stage: {cfg.steps} steps of batch {cfg.batch_size}, generator width {cfg.width}, "
+            f"n_res {cfg.n_res}" + ("" if name in STAGES else f" (preset {name})"))
+
+
+def command_type():
+    """One tyro subcommand per preset of a completion stage, its fields defaulting to the preset's
+    (``length`` trains with train/train_length.py, on data of its own)."""
+    names = [n for n, p in PRESETS.items() if p.stage in STAGES]
+    defaults = {n: TrainCommand(**{f.name: getattr(PRESETS[n], f.name) for f in fields(TrainConfig)},
+                                data=tyro.MISSING, out=tyro.MISSING) for n in names}
+    return tyro.extras.subcommand_type_from_defaults(defaults, {n: _describe(n, PRESETS[n]) for n in names})
 
 
 def parse_overrides(items: list[str]) -> dict:
-    """["NAME=VALUE", ...] -> {NAME: value}; values are Python literals, else plain strings (paths)."""
+    """["NAME=VALUE", ...] -> {NAME: value}; values are Python literals, else plain strings (paths).
+    What the deprecated ``--set`` takes (train/train_length.py still does)."""
     from diffav.errors import InputError
 
     out = {}
@@ -32,45 +82,66 @@ def parse_overrides(items: list[str]) -> dict:
     return out
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from diffav.completion.presets import PRESETS
-    from diffav.completion.stages import STAGES
+def _take(argv: list[str], flag: str) -> tuple[list[str], list[str]]:
+    """argv without ``flag VALUE`` / ``flag=VALUE``, and the values taken."""
+    rest, values = [], []
+    it = iter(argv)
+    for a in it:
+        if a == flag:
+            values.append(next(it, ""))
+        elif a.startswith(flag + "="):
+            values.append(a.split("=", 1)[1])
+        else:
+            rest.append(a)
+    return rest, values
 
-    p = argparse.ArgumentParser(prog="diffav train", description="Train one completion stage (texture, segmentation or displacement).")
-    names = set(STAGES) | {k for k, v in PRESETS.items() if v.stage in STAGES}  # `length` has its own script
-    p.add_argument("stage", metavar="STAGE|PRESET", choices=sorted(names),
-                   help=f"a stage ({', '.join(STAGES)}) or a preset name, which picks its stage")
-    p.add_argument("--data", required=True, help="dataset folder from 'diffav dataset build'")
-    p.add_argument("--out", required=True, help="run folder (all stages may share one); a checkpoint there is resumed")
-    p.add_argument("--config", default=None, help=f"preset name (default: the stage's); one of {', '.join(sorted(PRESETS))}")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override a TrainConfig field")
-    p.add_argument("--no-progress", action="store_true")
-    return p
+
+def legacy_options(argv: list[str]) -> tuple[list[str], dict]:
+    """Rewrite ``STAGE --config PRESET`` as ``PRESET`` and take out ``--set NAME=VALUE``
+    (returned as overrides), each with a deprecation line on stderr."""
+    from diffav.errors import InputError
+
+    argv, configs = _take(argv, "--config")
+    argv, sets = _take(argv, "--set")
+    if configs:
+        print("diffav: --config is deprecated: name the preset in place of the stage (diffav train texture-tiny ...)", file=sys.stderr)
+        name = configs[-1]
+        pos = next((i for i, a in enumerate(argv) if not a.startswith("-")), None)
+        if pos is None:
+            argv = [name, *argv]
+        else:
+            stage = preset(argv[pos]).stage  # a stage name is also the name of its default preset
+            if preset(name).stage != stage:
+                raise InputError(f"preset {name!r} trains the {preset(name).stage} stage, not {stage}")
+            argv = [*argv[:pos], name, *argv[pos + 1:]]
+    overrides = parse_overrides(sets)
+    if overrides:
+        flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in overrides.items())
+        print(f"diffav: --set is deprecated: pass the fields as options ({flags})", file=sys.stderr)
+    return argv, overrides
+
+
+def _train(argv: list[str]) -> int:
+    from diffav.cli.common import parse
+    from diffav.completion.training import train_stage, with_overrides
+
+    argv, overrides = legacy_options(argv)
+    cmd = parse(command_type(), argv, "diffav train", description="Train one completion stage from a preset; every option defaults to the preset's value.")
+    if isinstance(cmd, int):
+        return cmd
+    cfg = with_overrides(cmd.config(), **overrides)
+    summary = train_stage(cfg, cmd.data, cmd.out, progress=cmd.progress)
+    print(json.dumps({k: summary[k] for k in ("stage", "steps", "wall_time_s", "losses")}))
+    print(f"model: {Path(cmd.out) / (cfg.stage + '.safetensors')}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Exit 0 when trained, 2 on bad input (one line), 130 when interrupted."""
     from diffav.cli.common import run_guarded, setup_logging
 
     setup_logging()
-    args = build_parser().parse_args(argv)
-
-    def run(a) -> int:
-        from diffav.completion.presets import preset
-        from diffav.completion.training import train_stage, with_overrides
-        from diffav.errors import InputError
-
-        stage = preset(a.stage).stage  # a stage name is also the name of its default preset
-        name = a.config or a.stage
-        cfg = preset(name)
-        if cfg.stage != stage:
-            raise InputError(f"preset {name!r} trains the {cfg.stage} stage, not {stage}")
-        cfg = with_overrides(cfg, **parse_overrides(a.set))
-        summary = train_stage(cfg, a.data, a.out, progress=not a.no_progress)
-        print(json.dumps({k: summary[k] for k in ("stage", "steps", "wall_time_s", "losses")}))
-        print(f"model: {Path(a.out) / (cfg.stage + '.safetensors')}")
-        return 0
-
-    return run_guarded(run, args, "the last checkpoint is kept; rerun the same command to resume")
+    return run_guarded(_train, list(sys.argv[1:] if argv is None else argv), RESUME_HINT)
 
 
 if __name__ == "__main__":

@@ -29,8 +29,10 @@ for _stage in list(PRESETS):
 # The length network of `diffav edit length` (train/train_length.py): the shipped generators' size,
 # trained on UV-space pairs of generated subjects at other sleeve and trouser lengths. Its output
 # has six channels (texture and label colours), which TensorBoard's image grid cannot show.
+# No critic: on a shared 2-core CPU the critic and its gradient penalty tripled the step time,
+# and the net mostly carries colours a few texels over; a larger step and batch 4 buy more updates.
 PRESETS["length"] = TrainConfig(stage="length", weights=LossWeights(gan=0.0, l1=100.0, dssim=50.0), steps=3000,
-                                max_minutes=40.0, image_every=10**9)
+                                batch_size=4, lr=5e-4, max_minutes=45.0, image_every=10**9)
 PRESETS["length-tiny"] = replace(PRESETS["length"], **{**_TINY, "image_every": 10**9}, max_minutes=0.0)
 
 

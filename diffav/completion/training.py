@@ -10,8 +10,12 @@ Layout of a run folder ``OUT`` (all three stages may share one):
 - ``OUT/<stage>.train.json``: the config and a summary (steps, wall time, last losses).
 
 Data parallelism: under ``torchrun`` every process draws its own batches and gradients are
-averaged with an all-reduce after each backward pass. (DistributedDataParallel's reducer does not
-support the double backward of the gradient penalty; averaging by hand does the same job.)
+averaged with an all-reduce after each backward pass. DistributedDataParallel no longer stands in
+the way: with torch 2.13 on gloo, a DDP-wrapped PatchCritic ran one critic step (three critic
+forwards, the gradient penalty's double backward) and gave exactly the hand-averaged gradients.
+Averaging by hand stays because the generator's loss runs through the critic too: under DDP that
+backward would all-reduce the critic's gradients a second time per step unless every generator-step
+call went through ``D.module``, and checkpoints would need the same unwrapping.
 """
 
 from __future__ import annotations
@@ -55,14 +59,23 @@ CKPT_FORMAT = "diffav-train-1"
 
 @dataclass(frozen=True)
 class LossWeights:
-    """lambda_1..4 of the paper: gan, l1, perceptual (texture only), dssim. 0 switches a term off."""
+    """lambda_1..4 of the paper: gan, l1, perceptual (texture only), dssim. 0 switches a term off.
+
+    Attributes:
+        gan: the WGAN generator loss (0: no critic is trained).
+        l1: L1 on the layout's texels.
+        perceptual: VGG-19 perceptual loss (texture only).
+        dssim: (1 - MS-SSIM) / 2.
+        gp: the critic's gradient penalty (WGAN-GP's lambda).
+        drift: keeps critic scores near 0 (ProGAN's epsilon-drift); WGAN scores are otherwise unbounded.
+    """
 
     gan: float = 1.0
     l1: float = 100.0
     perceptual: float = 0.0
     dssim: float = 0.0
     gp: float = 10.0
-    drift: float = 1e-3  # keeps critic scores near 0 (ProGAN's epsilon-drift); WGAN scores are otherwise unbounded
+    drift: float = 1e-3
 
 
 @dataclass(frozen=True)
@@ -71,19 +84,26 @@ class TrainConfig:
 
     Attributes:
         stage: texture, segmentation or displacement.
-        width / n_down / n_res / norm: generator size (see :class:`~diffav.nn.GeneratorConfig`).
-        critic_width / critic_layers: patch critic size.
+        width: generator channels after the stem, doubled per downsampling (see :class:`~diffav.nn.GeneratorConfig`).
+        n_down: generator stride-2 stages; the UV side must be divisible by 2**n_down.
+        n_res: generator residual blocks at the bottleneck.
+        norm: generator normalisation: instance, batch or none.
+        critic_width: patch critic channels of its first layer.
+        critic_layers: patch critic stride-2 stages.
         steps: generator updates in total (a resumed run continues to this count).
         max_minutes: stop (and checkpoint) after this much wall time in this invocation; 0: no limit.
         batch_size: per process.
         n_critic: critic updates per generator update.
-        lr / betas: Adam, for both networks (WGAN-GP's usual betas).
+        lr: Adam's learning rate, both networks.
+        betas: Adam's betas, both networks (WGAN-GP's usual ones).
         weights: loss weights.
         vgg19: torchvision-format VGG-19 weights for the perceptual term (else DIFFAV_VGG19_WEIGHTS;
             without either the term is left out, with one log line).
         seed: initialisation and batch order.
-        log_every / image_every / ckpt_every: steps between TensorBoard scalars, image grids and
-            checkpoints (a checkpoint is also written every ckpt_minutes and at the end).
+        log_every: steps between TensorBoard scalars.
+        image_every: steps between TensorBoard image grids.
+        ckpt_every: steps between checkpoints (one is also written every ckpt_minutes and at the end).
+        ckpt_minutes: minutes between checkpoints.
         threads: torch CPU threads (0: torch's default).
     """
 
