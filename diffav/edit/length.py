@@ -142,12 +142,20 @@ def with_lengths(outfit: dict, sleeve: float, legs: float) -> dict:
 
 
 def limb_iou(pred: np.ndarray, truth: np.ndarray, limbs: LimbTexels) -> dict[str, float]:
-    """IoU of the sleeves (upper on the arm zone) and the trouser legs (lower on the leg zone),
-    and their mean. Zones where neither map has the garment count as 1 (nothing to miss)."""
+    """IoUs of two segmentations on the arm zone and the leg zone.
+
+    ``arms`` / ``legs``: of the covered texels (any label but skin and background), i.e. where
+    the sleeve or trouser leg (or a boot, or a long top over the thigh) ends and the skin
+    starts; ``arms_garment`` / ``legs_garment``: of the upper label on the arms and the lower
+    label on the legs alone. ``mean``: of arms and legs. A zone where neither map has any counts 1.
+    """
+    pred, truth = np.asarray(pred), np.asarray(truth)
     out = {}
     for name, zone, garment in (("arms", limbs.arm_zone, UPPER), ("legs", limbs.leg_zone, LOWER)):
-        p, t = (np.asarray(pred) == garment) & zone, (np.asarray(truth) == garment) & zone
-        union = int((p | t).sum())
-        out[name] = float((p & t).sum() / union) if union else 1.0
+        for key, p, t in ((name, ~np.isin(pred, (0, SKIN)), ~np.isin(truth, (0, SKIN))),
+                          (f"{name}_garment", pred == garment, truth == garment)):
+            p, t = p & zone, t & zone
+            union = int((p | t).sum())
+            out[key] = float((p & t).sum() / union) if union else 1.0
     out["mean"] = (out["arms"] + out["legs"]) / 2
     return out

@@ -205,7 +205,9 @@ def swap_edit(a: AvatarMaps, b: AvatarMaps, garment: str, completer) -> EditResu
     pseg = np.where(reg_b, g, np.where(cut, b.partial_segmentation, a.partial_segmentation * vis_s)).astype(np.int64)
 
     seg_net = complete_segmentation(completer, pseg, vis_s)
-    affected = (a.segmentation == g) | (seg_net == g) | reg_b
+    # Only the garment's texels before and after change; where the network labels one of B's
+    # garment texels otherwise (it smooths edges), A's label stays.
+    affected = (a.segmentation == g) | (seg_net == g)
     seg = np.where(affected, seg_net, a.segmentation).astype(np.int64)
     tex_net = complete_texture(completer, ptex, vis_t)
     tex = np.where(affected[..., None], tex_net, a.texture).astype(np.float32)
@@ -226,14 +228,34 @@ def swap_edit(a: AvatarMaps, b: AvatarMaps, garment: str, completer) -> EditResu
 
 # ------------------------------------------------------------------------------ length
 
+def match_colours(texture: np.ndarray, new: np.ndarray, before: np.ndarray, segmentation: np.ndarray, zones, min_texels: int = 20) -> np.ndarray:
+    """Shift the colours of the repainted texels ``new`` (R, R) bool to the median of the kept
+    texels of ``before`` (R, R, 3) with the same label, per zone (``zones``: (R, R) bool masks,
+    the limbs; texels in none form one more zone): that zone's kept texels, else the label's
+    anywhere. Keeps the network's shading and pattern, drops its colour bias. -> (R, R, 3)."""
+    out = texture.copy()
+    rest = ~np.any(np.stack(zones), 0)
+    for zone in (*zones, rest):
+        for lab in np.unique(segmentation[new & zone]):
+            sel = new & zone & (segmentation == lab)
+            kept = ~new & (segmentation == lab)
+            ref = kept & zone if (kept & zone).sum() >= min_texels else kept
+            if ref.sum() >= min_texels:
+                out[sel] += np.median(before[ref], 0) - np.median(texture[sel], 0)
+    return np.clip(out, 0, 1).astype(np.float32)
+
+
 @torch.no_grad()
-def length_edit(av: AvatarMaps, sleeve: float | None, legs: float | None, completer, length_model, body) -> EditResult:
+def length_edit(av: AvatarMaps, sleeve: float | None, legs: float | None, completer, length_model, body,
+                colour_match: bool = True) -> EditResult:
     """New sleeve and/or trouser lengths (0: none, 1: wrist or ankle; None: unchanged).
 
     The segmentation is edited by the garment generator's own rule on the average body
     (:func:`~diffav.edit.length.edit_segmentation`); the length network repaints the texels whose
     label changes (and a band of 2 texels round them), texture and labels, from the rest of the
     texture and the edited labels; the displacement network predicts the clothing again.
+    ``colour_match``: shift the repainted colours of each label to its kept texels' median
+    (:func:`match_colours`).
     """
     from diffav.completion.stages import colors_to_labels, length_input
     from diffav.edit.length import changed_texels, check_length, edit_segmentation, limb_texels
@@ -255,6 +277,8 @@ def length_edit(av: AvatarMaps, sleeve: float | None, legs: float | None, comple
     net_tex = _hwc(raw[:, :3].clamp(0, 1))
     net_seg = colors_to_labels(raw[:, 3:6], ctx.palette, ctx.layout)[0].numpy()
     seg = np.where(repaint, net_seg, edited).astype(np.int64)
+    if colour_match:
+        net_tex = match_colours(net_tex, repaint, av.texture, seg, (limbs.arm_zone, limbs.leg_zone))
     tex = np.where(repaint[..., None], net_tex, av.texture).astype(np.float32)
     disp = predict_displacement(completer, tex, seg)
     big = export_texture(av.export_texture, tex, repaint, ctx.layout)
