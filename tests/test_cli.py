@@ -309,8 +309,8 @@ def test_train_takes_a_stage_or_a_preset_name(capsys, tmp_path):
 def test_train_preset_fields_are_options(capsys, tmp_path, monkeypatch):
     """Every TrainConfig field is an option defaulting to the preset's value; the library gets
     a plain TrainConfig; the stage is the preset's; the old --set still works, with a warning."""
-    from diffav.completion import training
     from diffav.cli.main import main
+    from diffav.completion import training
     from diffav.completion.presets import preset
 
     got = []

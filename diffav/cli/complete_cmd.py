@@ -35,20 +35,20 @@ class CompleteConfig:
     segmentation: str | None = None
     model: str | None = None
 
+    def input_paths(self) -> dict[str, Path]:
+        """{texture, visibility, segmentation: file}; InputError when one has no source."""
+        from diffav.errors import InputError
 
-def _input_paths(cfg: CompleteConfig) -> dict[str, Path]:
-    from diffav.errors import InputError
-
-    paths = {}
-    for key, name in _NAMES.items():
-        given = getattr(cfg, key)
-        if given is not None:
-            paths[key] = Path(given)
-        elif cfg.inputs is not None:
-            paths[key] = Path(cfg.inputs) / name
-        else:
-            raise InputError(f"no {key} input: give --inputs DIR (with {name}) or --{key} FILE")
-    return paths
+        paths = {}
+        for key, name in _NAMES.items():
+            given = getattr(self, key)
+            if given is not None:
+                paths[key] = Path(given)
+            elif self.inputs is not None:
+                paths[key] = Path(self.inputs) / name
+            else:
+                raise InputError(f"no {key} input: give --inputs DIR (with {name}) or --{key} FILE")
+        return paths
 
 
 def _complete(cfg: CompleteConfig) -> int:
@@ -58,7 +58,7 @@ def _complete(cfg: CompleteConfig) -> int:
     from diffav.io.atomic import ensure_writable_dir, write_json
     from diffav.io.images import read_image, read_label_map, write_exr, write_png
 
-    paths = _input_paths(cfg)
+    paths = cfg.input_paths()
     tex = read_image(paths["texture"])
     vis = read_image(paths["visibility"])[..., 0] > 0.5
     seg = read_label_map(paths["segmentation"])

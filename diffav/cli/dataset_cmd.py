@@ -1,76 +1,40 @@
 """``diffav dataset build``: the completion dataset from a folder of registered scans.
 
-The lead's ``diffav/cli/main.py`` wires :class:`DatasetBuildConfig` in as a subcommand and calls
-:func:`run_dataset_build`; ``python -m diffav.cli.dataset_cmd --scans DIR --out DIR`` runs it
-standalone.
+``diffav.cli.main`` runs :func:`main` for ``diffav dataset build``;
+``python -m diffav.cli.dataset_cmd --scans DIR --out DIR`` runs it standalone.
 """
 
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
-from typing import Literal
+from dataclasses import dataclass, fields
+
+from diffav.data.dataset.config import BuildConfig, RunOptions
 
 
-@dataclass
-class DatasetBuildConfig:
-    """Build the completion dataset: per subject, random frontal views (partial texture,
-    segmentation and visibility in UV), orbit and segmentation views, and a manifest. A rerun resumes.
+# The options are the fields of the library's BuildConfig (what is written) and RunOptions (how
+# the build runs), so each one's help lives there; this class adds the folders.
+@dataclass(frozen=True, kw_only=True)
+class DatasetBuildConfig(RunOptions, BuildConfig):
+    """Build the completion dataset: per subject, random frontal views (partial texture, segmentation and visibility in UV), orbit and segmentation views, and a manifest. A rerun resumes.
 
     Attributes:
         scans: folder of subject folders (scan.obj/.mtl/.png, gt_* maps, params.json written last).
         out: output folder (manifest.jsonl, samples/, subjects/, contact/).
-        res: view width and height, pixels.
-        uv_res: side of the partial texture, segmentation and visibility maps, texels.
-        spp: path-tracing samples per pixel of the frontal views (orbit and segmentation views use a quarter).
-        frontal: random, roughly frontal views per subject (yaw in [-90, 90] degrees); one sample each.
-        orbit: views evenly spaced around the subject (for registration init).
-        seg_views: views on two elevation rings (for segmentation projection).
-        seed: seed of everything random; the same seed gives an identical manifest.
-        corrupt: corrupt the IUV like DensePose (misalignment, uv jitter, part bleeding, dropouts)
-            before the partial maps are taken.
         shard: i/N: build the subjects at positions i, i+N, ... of the sorted list.
-        workers: processes on this machine (with --executor ray and no --address: CPUs of the local Ray cluster).
-        executor: local (this machine) or ray.
-        address: a Ray cluster to join (ray.init(address=...)); omit for a local one.
-        resume: skip subjects already built with the same settings from the same inputs.
-        progress: show a progress bar over subjects.
-        contact_sheets: write contact/<subject>.png.
     """
 
     scans: str
     out: str
-    res: int = 256
-    uv_res: int = 256
-    spp: int = 64
-    frontal: int = 10
-    orbit: int = 8
-    seg_views: int = 20
-    seed: int = 0
-    corrupt: bool = False
-    shard: str = "0/1"
-    workers: int = 1
-    executor: Literal["local", "ray"] = "local"
-    address: str | None = None
-    resume: bool = True
-    progress: bool = True
-    contact_sheets: bool = True
+    shard: str = "0/1"  # RunOptions holds the parsed (i, N); the command line spells it i/N
 
+    def options(self, **overrides) -> tuple[BuildConfig, RunOptions]:
+        """(BuildConfig, RunOptions), each checked; ``overrides`` replace BuildConfig fields."""
+        from diffav.data.dataset.config import parse_shard
 
-def build_options(cfg: DatasetBuildConfig, **overrides):
-    """(BuildConfig, RunOptions) of a command config; ``overrides`` set BuildConfig fields that
-    have no option (e.g. ``shading="albedo"``)."""
-    from diffav.data.dataset.config import BuildConfig, RunOptions, parse_shard
-
-    build = BuildConfig(
-        res=cfg.res, uv_res=cfg.uv_res, spp=cfg.spp, frontal=cfg.frontal, orbit=cfg.orbit, seg_views=cfg.seg_views,
-        seed=cfg.seed, corrupt=cfg.corrupt, contact_sheets=cfg.contact_sheets, **overrides,
-    ).validate()
-    run = RunOptions(
-        shard=parse_shard(cfg.shard), workers=cfg.workers, executor=cfg.executor, address=cfg.address,
-        resume=cfg.resume, progress=cfg.progress,
-    ).validate()
-    return build, run
+        build = BuildConfig(**{**{f.name: getattr(self, f.name) for f in fields(BuildConfig)}, **overrides})
+        run = {f.name: getattr(self, f.name) for f in fields(RunOptions)}
+        return build.validate(), RunOptions(**{**run, "shard": parse_shard(self.shard)}).validate()
 
 
 def run_dataset_build(cfg: DatasetBuildConfig, **overrides) -> dict:
@@ -82,7 +46,7 @@ def run_dataset_build(cfg: DatasetBuildConfig, **overrides) -> dict:
     """
     from diffav.data.dataset.run import build_dataset
 
-    build, run = build_options(cfg, **overrides)
+    build, run = cfg.options(**overrides)
     return build_dataset(cfg.scans, cfg.out, build, run)
 
 

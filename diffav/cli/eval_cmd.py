@@ -36,6 +36,18 @@ class EvalCompletionConfig:
     sheet_samples: int = 4
     progress: bool = True
 
+    def validate(self) -> EvalCompletionConfig:
+        """Raise InputError (one line, naming the option) for a bad value or an unwritable
+        output folder; return self. The dataset, the models and --max-samples are checked where
+        they are read."""
+        from diffav.errors import InputError
+        from diffav.io.atomic import check_writable_dir
+
+        if self.sheet_samples < 0:
+            raise InputError(f"--sheet-samples must be >= 0, got {self.sheet_samples}")
+        check_writable_dir(self.out)
+        return self
+
 
 def run_eval_completion(cfg: EvalCompletionConfig) -> dict:
     """Evaluate and write OUT/eval_completion.json and OUT/eval_completion.png (each atomically);
@@ -45,13 +57,9 @@ def run_eval_completion(cfg: EvalCompletionConfig) -> dict:
         InputError: a missing or bad dataset or model, an unwritable output folder, a bad option.
     """
     from diffav.completion.evaluate import evaluate_completion
-    from diffav.errors import InputError
-    from diffav.io.atomic import check_writable_dir, ensure_writable_dir, write_json
+    from diffav.io.atomic import ensure_writable_dir, write_json
 
-    if cfg.sheet_samples < 0:
-        raise InputError(f"--sheet-samples must be >= 0, got {cfg.sheet_samples}")
-    check_writable_dir(cfg.out)
-    out = Path(cfg.out)
+    out = Path(cfg.validate().out)
     result = evaluate_completion(
         cfg.data, cfg.model, cfg.train_data, cfg.max_samples, cfg.progress,
         sheet_path=out / PNG_NAME if cfg.sheet_samples else None, sheet_samples=cfg.sheet_samples,

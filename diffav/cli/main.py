@@ -1,5 +1,6 @@
-"""``diffav``: the command line. Subcommands are thin: each builds a config dataclass (whose field
-docstrings are the help text) and calls the library."""
+"""``diffav``: the command line. Subcommands are thin: each parses a library config dataclass
+(whose field docstrings are the help text; a command subclasses it only to add a positional
+argument) with tyro and calls the library, which validates it."""
 
 from __future__ import annotations
 
@@ -98,7 +99,9 @@ NESTED = {
     "dataset": {"build": "diffav.cli.dataset_cmd"},
     "eval": {"completion": "diffav.cli.eval_cmd"},
 }
-# One-word commands with their own parser (argparse or tyro), imported only when used.
+# One-word commands, each a module whose main(argv) parses its config with tyro (common.run_cli);
+# imported only when used: the train and register configs import torch, which would add seconds
+# to every other command if they all sat in one tyro union here.
 MODULES = {
     "train": "diffav.cli.train_cmd",
     "complete": "diffav.cli.complete_cmd",

@@ -1,13 +1,13 @@
 """``diffav synth scans``: procedural clothed scans with exact ground truth (issue 3).
 
-The lead wires :class:`SynthScansConfig` into ``diffav.cli.main`` (subcommand ``synth``);
-:func:`main` runs it on its own for tests and scripts.
+``diffav.cli.main`` runs :func:`main` for ``diffav synth scans``; it also runs on its own as
+``python -m diffav.cli.synth_cmd``.
 """
 
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 from diffav.errors import InputError
 
@@ -40,24 +40,26 @@ class SynthScansConfig:
     progress: bool = True
     preview: bool = True
 
+    def validate(self) -> SynthScansConfig:
+        """Raise InputError (one line, naming the option) for a bad value or an unwritable
+        output folder; return self."""
+        from diffav.data.synth.config import PRESETS
+        from diffav.io.atomic import check_writable_dir
 
-def _validate(cfg: SynthScansConfig) -> None:
-    from diffav.data.synth.config import PRESETS
-    from diffav.io.atomic import check_writable_dir
-
-    if cfg.n < 0:
-        raise InputError(f"--n must be >= 0, got {cfg.n}")
-    if cfg.start < 0:
-        raise InputError(f"--start must be >= 0, got {cfg.start}")
-    if cfg.start + cfg.n > 100000:
-        raise InputError(f"subject indices go up to 99999 (subject_{{i:05d}}), got start {cfg.start} + n {cfg.n}")
-    for name in ("uv_res", "texture_res"):
-        res = getattr(cfg, name)
-        if not 16 <= res <= 8192:
-            raise InputError(f"--{name.replace('_', '-')} must be in [16, 8192], got {res}")
-    if cfg.preset not in PRESETS:
-        raise InputError(f"unknown --preset {cfg.preset!r}; choose one of {', '.join(PRESETS)}")
-    check_writable_dir(cfg.out)
+        if self.n < 0:
+            raise InputError(f"--n must be >= 0, got {self.n}")
+        if self.start < 0:
+            raise InputError(f"--start must be >= 0, got {self.start}")
+        if self.start + self.n > 100000:
+            raise InputError(f"subject indices go up to 99999 (subject_{{i:05d}}), got start {self.start} + n {self.n}")
+        for name in ("uv_res", "texture_res"):
+            res = getattr(self, name)
+            if not 16 <= res <= 8192:
+                raise InputError(f"--{name.replace('_', '-')} must be in [16, 8192], got {res}")
+        if self.preset not in PRESETS:
+            raise InputError(f"unknown --preset {self.preset!r}; choose one of {', '.join(PRESETS)}")
+        check_writable_dir(self.out)
+        return self
 
 
 def run_synth_scans(cfg: SynthScansConfig) -> dict:
@@ -69,19 +71,8 @@ def run_synth_scans(cfg: SynthScansConfig) -> dict:
     """
     from diffav.data.synth.generate import generate_scans
 
-    _validate(cfg)
-    return generate_scans(
-        cfg.out,
-        cfg.n,
-        seed=cfg.seed,
-        start=cfg.start,
-        uv_res=cfg.uv_res,
-        texture_res=cfg.texture_res,
-        preset=cfg.preset,
-        resume=cfg.resume,
-        progress=cfg.progress,
-        preview=cfg.preview,
-    )
+    kw = asdict(cfg.validate())  # the fields are generate_scans' keywords
+    return generate_scans(kw.pop("out"), kw.pop("n"), **kw)
 
 
 def format_summary(summary: dict) -> str:
