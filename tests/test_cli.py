@@ -304,6 +304,10 @@ def test_train_takes_a_stage_or_a_preset_name(capsys, tmp_path):
     assert "trains the segmentation stage, not texture" in capsys.readouterr().err
     # train/train_length.py's, not a completion stage
     assert main(["train", "length", "--data", none, "--out", str(tmp_path)]) == 2
+    assert "train/train_length.py" in capsys.readouterr().err
+    assert main(["train", "textur", "--data", none, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown training preset 'textur'" in err[0] and "texture-tiny" in err[0]
 
 
 def test_train_preset_fields_are_options(capsys, tmp_path, monkeypatch):

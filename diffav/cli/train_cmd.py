@@ -56,10 +56,14 @@ def _describe(name: str, cfg: TrainConfig) -> str:
             f"n_res {cfg.n_res}" + ("" if name in STAGES else f" (preset {name})"))
 
 
+def stage_presets() -> list[str]:
+    """The presets ``diffav train`` takes: ``length`` trains with train/train_length.py, on data of its own."""
+    return [n for n, p in PRESETS.items() if p.stage in STAGES]
+
+
 def command_type():
-    """One tyro subcommand per preset of a completion stage, its fields defaulting to the preset's
-    (``length`` trains with train/train_length.py, on data of its own)."""
-    names = [n for n, p in PRESETS.items() if p.stage in STAGES]
+    """One tyro subcommand per preset of :func:`stage_presets`, its fields defaulting to the preset's."""
+    names = stage_presets()
     defaults = {n: TrainCommand(**{f.name: getattr(PRESETS[n], f.name) for f in fields(TrainConfig)},
                                 data=tyro.MISSING, out=tyro.MISSING) for n in names}
     return tyro.extras.subcommand_type_from_defaults(defaults, {n: _describe(n, PRESETS[n]) for n in names})
@@ -124,8 +128,14 @@ def legacy_options(argv: list[str]) -> tuple[list[str], dict]:
 def _train(argv: list[str]) -> int:
     from diffav.cli.common import parse
     from diffav.completion.training import train_stage, with_overrides
+    from diffav.errors import InputError
 
     argv, overrides = legacy_options(argv)
+    if argv and not argv[0].startswith("-") and argv[0] not in stage_presets():
+        # One line instead of tyro's box of near misses.
+        if argv[0] in PRESETS:
+            raise InputError(f"preset {argv[0]!r} is trained by train/train_length.py, not diffav train")
+        raise InputError(f"unknown training preset {argv[0]!r}; diffav train takes {', '.join(stage_presets())}")
     cmd = parse(command_type(), argv, "diffav train", description="Train one completion stage from a preset; every option defaults to the preset's value.")
     if isinstance(cmd, int):
         return cmd
