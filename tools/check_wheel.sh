@@ -3,7 +3,7 @@
 # venv that reuses this checkout's .venv packages (a .pth line, so nothing is downloaded and the
 # editable diffav of .venv stays out), then, from an empty folder elsewhere:
 #   diffav render --rig orbit --views 2      (the scene presets are package data)
-#   diffav train texture-tiny                (the presets are package code, not REPO_ROOT/train)
+#   diffav train texture-tiny --steps 1      (the presets are package code, not REPO_ROOT/train)
 # on a one-subject dataset made with diffav synth + diffav dataset build. Prints PASS or fails.
 set -euo pipefail
 REPO="$(cd "$(dirname "$0")/.." && pwd)"
@@ -28,6 +28,6 @@ ls render | head
 "$D" synth scans --n 1 --seed 0 --uv-res 64 --texture-res 128 --no-preview --no-progress --out scans
 "$D" dataset build --scans scans --out data --res 64 --uv-res 64 --spp 4 --frontal 2 --orbit 0 --seg-views 0 \
   --no-corrupt --no-contact-sheets --no-progress
-"$D" train texture-tiny --data data --out run --no-progress
+"$D" train texture-tiny --data data --out run --steps 1 --no-progress   # a preset field as an option
 test -f run/texture.safetensors
 echo "PASS: installed diffav ($where) rendered, built a dataset and trained texture-tiny outside the checkout"
