@@ -1,5 +1,9 @@
 """What every ``diffav`` entry point shares: logging set-up, parsing a config with tyro, and
-turning errors the user can fix into one line on stderr instead of a traceback."""
+turning errors the user can fix into one line on stderr instead of a traceback.
+
+The checks themselves live with the configs (their ``validate()``, which the library's entry
+points call before any work), not in the commands: a script that builds the config gets them too.
+"""
 
 from __future__ import annotations
 
