@@ -64,7 +64,7 @@ def test_an_agreeing_network_keeps_its_structure(ctx):
     brighter overall as albedo is) keeps its pattern: only its median moves to the photo's."""
     from skimage.color import lab2rgb, rgb2lab
 
-    from diffav.completion.guided import guided_texture
+    from diffav.completion.guided import GuideConfig, guided_texture
 
     seen = _front(ctx)
     seg = np.where(ctx.layout, _label("upper"), 0)
@@ -75,7 +75,7 @@ def test_an_agreeing_network_keeps_its_structure(ctx):
     lab[..., 0] += 6 + 10 * stripes
     net = np.clip(lab2rgb(lab), 0, 1).astype(np.float32)
     details = {}
-    out = guided_texture(net, partial, seen, seg, ctx, details=details)
+    out = guided_texture(net, partial, seen, seg, ctx, GuideConfig(keep_delta_e=8.0, drop_delta_e=20.0), details=details)
     assert details["upper"]["w"] == 1.0
     unseen = ctx.layout & ~seen
     on, off = unseen & (stripes > 0), unseen & (stripes == 0)
@@ -169,3 +169,25 @@ def test_label_gains_undo_each_garments_own_darkening(ctx):
     np.testing.assert_allclose(table[_label("upper")], 1.25, rtol=1e-3)
     big = gain_map(table, seg, 4 * R)
     assert big.shape == (4 * R, 4 * R, 3) and set(np.unique(big[..., 0]).round(3)) <= {2.5, 1.25, round(float(table[0, 0]), 3)}
+
+
+def test_sleeves_the_parser_called_skin_are_taken_back_by_colour(ctx):
+    """The parser labels a red long sleeve skin on the forearms (its commonest error on the
+    benchmark photos): the sleeve's colour is the top's, so it becomes upper; a bare forearm in
+    the hands' skin colour stays skin."""
+    from diffav.completion.guided import relabel_limb_skin
+
+    seen = ctx.layout.copy()
+    skin_c, red = np.array([0.8, 0.6, 0.5], np.float32), np.array([0.7, 0.1, 0.1], np.float32)
+    seg = np.where(ctx.layout, _label("upper"), 0)
+    for p in ("hand_l", "hand_r", "head"):
+        seg[_part(ctx, p)] = _label("skin")
+    forearm = _part(ctx, "lower_arm_l") | _part(ctx, "lower_arm_r")
+    tex = np.where((seg == _label("skin"))[..., None], skin_c, red).astype(np.float32)
+    parsed = seg.copy()
+    parsed[forearm] = _label("skin")  # the parser's error
+    fixed = relabel_limb_skin(parsed, tex, seen, ctx)
+    assert (fixed[forearm] == _label("upper")).all()
+    assert (fixed[_part(ctx, "hand_l")] == _label("skin")).all()
+    bare = np.where(forearm[..., None], skin_c, tex).astype(np.float32)
+    assert (relabel_limb_skin(parsed, bare, seen, ctx)[forearm] == _label("skin")).all()

@@ -9,7 +9,10 @@ colour), so that the worst case is the prior (:mod:`diffav.completion.prior`), n
 
 Segmentation (:func:`guided_labels`), on top of the network's:
 
-1. seen texels keep the photo's labels;
+0. the parser's sleeves and trouser legs labelled skin are taken back by colour: a seen limb texel
+   labelled skin nearer in colour to the seen top (trousers) than to the skin of the hands and
+   head (feet and head) becomes top (trousers) (:func:`relabel_limb_skin`);
+1. seen texels keep the photo's (so corrected) labels;
 2. limbs: an unseen texel of an arm or a leg takes the label of its seen 3D mirror (front/back,
    then left/right, then both; :mod:`diffav.uv.mirror`) on the same segment (forearm, upper arm,
    calf, thigh): the back of a trouser leg is the front's garment;
@@ -17,17 +20,27 @@ Segmentation (:func:`guided_labels`), on top of the network's:
    texels of a forearm (calf) between the wrist (ankle) and its middle are ``upper`` (``lower``),
    every unseen skin texel of that forearm and upper arm (calf and thigh) becomes ``upper``
    (``lower``);
-4. the back of the head is hair: an unseen head texel labelled face behind the middle of the head
+4. no shoes on the arms: an unseen arm or hand texel labelled shoes takes the part's commonest
+   other label;
+5. the back of the head is hair: an unseen head texel labelled face behind the middle of the head
    (in the rest pose) becomes hair when the photo saw hair, else skin.
 
 Exposure (:func:`label_gains`): the photo's colours are first multiplied, in linear RGB, by a grey
-gain per garment label that takes its seen texels to the network's output on the same texels.
-The photo is lit (an outdoor sun, a camera's exposure); the network, trained on studio-lit renders
-with albedo targets, outputs albedo, and undoes the lighting of skin, hair and clothes to different
-degrees. Measured on seed-30 subject 0 (tuning only) under the outdoor light: true albedo
-L* 66 / 69 (skin / top), the photo's seen texels 39 / 44, the network's 55 / 52; without a gain the
-prior copies the photo's lighting all round the body and loses 1.6 dB of unseen-view PSNR to the
-network; one gain for the whole photo still 0.8 dB.
+gain per garment label that takes the label's seen texels to the brightness the network gives its
+unseen texels. The photo is lit (an outdoor sun, a camera's exposure); the network, trained on
+studio-lit renders with albedo targets, outputs albedo, and undoes the lighting of skin, hair and
+clothes to different degrees, most where it invents. Measured on seed-30 subject 0 (tuning only)
+under the outdoor light: true albedo L* 66 / 69 (skin / top), the photo's seen texels 39 / 44,
+the network's output 55 / 52 on them and 54 / 55 on the unseen texels.
+
+Tuned on seed-30 subjects 0 and 1 (never reported; unseen-view masked PSNR dB | CIEDE2000 of the
+garments' mean colours, mean over yaws 90-270°): the networks alone 13.53 | 11.29 and 13.43 | 11.38;
+the prior on the photo brought to the network's unseen level (the default) 13.89 | 10.61 and
+13.48 | 8.26; brought to the network's seen level instead 13.50 | 12.58 and 13.17 | 11.73; one
+grey gain for the whole photo 12.73 | 16.33 and 13.34 | 10.95 (before rules 0 and 4 below); on
+subject 0, keeping the network's own texture where it agrees with the photo (w ramp 8 -> 20 ΔE)
+13.84 | 12.22. So by default the network gives each garment's level and its labels, the prior the
+colours and their layout (w = 0).
 
 Texture (:func:`guided_texture`), for each garment label L of that segmentation, over its unseen
 texels U (in CIELAB, against the photo's seen texels S of L):
@@ -55,13 +68,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from diffav.completion.context import UVContext
+from diffav.core.labels import GARMENT_LABELS
 
 
 @dataclass(frozen=True)
 class GuideConfig:
     """Attributes:
     keep_delta_e, drop_delta_e: ΔE76 of the network's unseen median from the seen median at which
-        the network keeps all of its weight, and none of it.
+        the network keeps all of its weight, and none of it. By default both 0: the network's
+        texture gives only each garment's level (``exposure``) and the prior all the rest, which
+        scored best on the tuning subjects (seed 30; see the module docstring); (8, 20) keeps a
+        network that agrees with the photo.
     keep_spread, drop_spread: the same for its chroma-spread ratio.
     min_seen: seen texels a label needs for its colours to be matched.
     max_mirror_distance: metres, for the label mirrors (as :func:`diffav.completion.prior.mirror_sources`).
@@ -71,13 +88,15 @@ class GuideConfig:
         wrist and the ankle themselves are left out, where a fit a few pixels off sees the hand or
         the shoe.
     limb_mirror: rule 2 on (off: the network's limb labels).
-    exposure: "label" (a grey gain per garment label, :func:`label_gains`), "grey" (one gain for
+    exposure: "label-unseen" (a grey gain per garment label that takes the photo's seen texels of
+        the label to the network's level on its unseen texels, :func:`label_gains`), "label" (to
+        the network's level on the same, seen texels), "grey" (one gain for
         the photo), "rgb" (one per channel: the exposure and the white balance) or "none" (the
         photo's colours as they are); see :func:`exposure_gain`.
     """
 
-    keep_delta_e: float = 8.0
-    drop_delta_e: float = 20.0
+    keep_delta_e: float = 0.0
+    drop_delta_e: float = 0.0
     keep_spread: float = 1.5
     drop_spread: float = 3.0
     min_seen: int = 20
@@ -85,7 +104,7 @@ class GuideConfig:
     distal_share: float = 0.5
     test_band: tuple[float, float] = (20.0, 60.0)
     limb_mirror: bool = True
-    exposure: str = "label"
+    exposure: str = "label-unseen"
 
 
 # The exposure gain is held to this range (a photo 3x under- or 2x over-exposed at most).
@@ -113,8 +132,37 @@ def _mirror_any(seen_labelled: np.ndarray, mirror, max_distance: float, reflecti
     return src
 
 
+def relabel_limb_skin(partial_labels, partial_texture, seen, ctx: UVContext, min_seen: int = 20) -> np.ndarray:
+    """The photo's labels with the parser's commonest error on limbs undone: a seen arm (leg)
+    texel labelled skin whose colour (CIELAB) is nearer the seen ``upper`` (``lower``) garment's
+    median than the median of the skin the photo shows on the hands and head (feet and head)
+    becomes that garment. A sleeve in a colour far from skin stays a sleeve, however the parser
+    labelled it; a bare arm keeps its skin. (R, R) labels, (R, R, 3) sRGB, (R, R) seen -> (R, R) int64."""
+    from skimage.color import rgb2lab
+
+    from diffav.body.base import PART_NAMES
+
+    lab = np.asarray(partial_labels).astype(np.int64).copy()
+    have = np.asarray(seen, bool) & ctx.layout & (lab > 0)
+    colours = rgb2lab(np.clip(np.asarray(partial_texture, np.float64), 0, 1))
+    skin, face = GARMENT_LABELS.index("skin"), GARMENT_LABELS.index("face")
+    pid = {n: PART_NAMES.index(n) for n in PART_NAMES}
+    for garment, limbs, ends in (("upper", ("upper_arm", "lower_arm"), ("hand", "head")), ("lower", ("upper_leg", "lower_leg"), ("foot", "head"))):
+        g = GARMENT_LABELS.index(garment)
+        ref_g = have & (lab == g)
+        ends_m = np.isin(ctx.parts, [pid[f"{e}_{s}"] if e != "head" else pid["head"] for e in ends for s in ("l", "r")])
+        ref_s = have & np.isin(lab, (skin, face)) & ends_m
+        if ref_g.sum() < min_seen or ref_s.sum() < min_seen:
+            continue
+        mg, ms = np.median(colours[ref_g], 0), np.median(colours[ref_s], 0)
+        on = have & (lab == skin) & np.isin(ctx.parts, [pid[f"{n}_{s}"] for n in limbs for s in ("l", "r")])
+        nearer = np.linalg.norm(colours - mg, axis=-1) < np.linalg.norm(colours - ms, axis=-1)
+        lab[on & nearer] = g
+    return lab
+
+
 def guided_labels(network_labels, partial_labels, seen, ctx: UVContext, cfg: GuideConfig = GuideConfig(),
-                  positions=None) -> np.ndarray:
+                  positions=None, partial_texture=None) -> np.ndarray:
     """The network's completed segmentation with the rules of the module docstring.
 
     Args:
@@ -124,16 +172,19 @@ def guided_labels(network_labels, partial_labels, seen, ctx: UVContext, cfg: Gui
         ctx: the body's UV context at R.
         positions: (R, R, 3) rest-pose texel points (None: the default body's,
             :func:`diffav.completion.prior.body_texel_positions`), for the distal thirds.
+        partial_texture: (R, R, 3) the photo's colours; given, the photo's limb labels are first
+            corrected by colour (:func:`relabel_limb_skin`, rule 0).
 
     Returns:
         (R, R) int64, background off the layout, never background on it.
     """
     from diffav.body.base import PART_NAMES
-    from diffav.core.labels import GARMENT_LABELS
 
     layout = ctx.layout
     lab = np.where(layout, np.asarray(network_labels), 0).astype(np.int64)
     plab = np.asarray(partial_labels).astype(np.int64)
+    if partial_texture is not None:
+        plab = relabel_limb_skin(plab, partial_texture, seen, ctx, cfg.min_seen)
     have = np.asarray(seen, bool) & layout & (plab > 0)
     lab[have] = plab[have]
     unseen = layout & ~have
@@ -168,6 +219,14 @@ def guided_labels(network_labels, partial_labels, seen, ctx: UVContext, cfg: Gui
         if shown.sum() >= 3 and (plab[shown] == g).mean() >= cfg.distal_share:
             limb_texels = (on | (layout & (parts == pid[above]))) & unseen & (lab == skin)
             lab[limb_texels] = g
+
+    # shoes are worn on the feet: on an arm, the network's "shoes" takes the part's commonest other label
+    shoes = GARMENT_LABELS.index("shoes")
+    for part in ("upper_arm_l", "upper_arm_r", "lower_arm_l", "lower_arm_r", "hand_l", "hand_r"):
+        on = layout & (parts == pid[part])
+        wrong = on & unseen & (lab == shoes)
+        if wrong.any() and (on & (lab != shoes)).any():
+            lab[wrong] = np.bincount(lab[on & (lab != shoes)]).argmax()
 
     # 4. the back of the head is hair: no face behind the head's middle (the rest pose faces +Z)
     face, hair = GARMENT_LABELS.index("face"), GARMENT_LABELS.index("hair")
@@ -206,7 +265,6 @@ def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContex
 
     from diffav.completion.consistency import SPREAD_PERCENTILE, _chroma_p90
     from diffav.completion.prior import structural_prior
-    from diffav.core.labels import GARMENT_LABELS
 
     net = np.clip(np.asarray(network_texture, np.float32), 0, 1)
     part = np.clip(np.asarray(partial_texture, np.float32), 0, 1)
@@ -265,15 +323,28 @@ def exposure_gain(network_texture, partial_texture, seen, layout, limits: tuple[
 
 
 def label_gains(network_texture, partial_texture, seen, labels, layout, num_labels: int, min_seen: int = 20,
-                limits: tuple[float, float] = GAIN_LIMITS) -> np.ndarray:
-    """(L, 3) float32 grey linear-RGB gain per garment label: :func:`exposure_gain` (``grey``) over
-    the seen texels of each label with at least ``min_seen`` of them, the whole photo's gain for the
-    others. labels (R, R) int; the rest as :func:`exposure_gain`."""
+                limits: tuple[float, float] = GAIN_LIMITS, target: str = "seen") -> np.ndarray:
+    """(L, 3) float32 grey linear-RGB gain per garment label with at least ``min_seen`` seen texels,
+    the whole photo's :func:`exposure_gain` (``grey``) for the others. ``target`` "seen": the gain
+    that takes the label's seen texels to the network's output on them (:func:`exposure_gain`);
+    "unseen": the ratio of the median linear brightness of the network's output on the label's
+    unseen texels to that of the photo on its seen ones (where the network invents, it is furthest
+    from the photo's light). labels (R, R) int; the rest as :func:`exposure_gain`."""
+    from diffav.io.images import srgb_to_linear
+
     seen = np.asarray(seen, bool) & np.asarray(layout, bool)
     lab = np.asarray(labels)
     table = np.tile(exposure_gain(network_texture, partial_texture, seen, layout, limits, grey=True), (num_labels, 1))
+    unseen = np.asarray(layout, bool) & ~seen
     for k in range(1, num_labels):
-        if (seen & (lab == k)).sum() >= min_seen:
+        if (seen & (lab == k)).sum() < min_seen:
+            continue
+        if target == "unseen" and (unseen & (lab == k)).sum() >= min_seen:
+            # the ratio of the medians of the channel sums: the network's level where it invented
+            net = srgb_to_linear(np.clip(np.asarray(network_texture, np.float64), 0, 1))[unseen & (lab == k)].sum(1)
+            pho = srgb_to_linear(np.clip(np.asarray(partial_texture, np.float64), 0, 1))[seen & (lab == k)].sum(1)
+            table[k] = np.clip(np.median(net) / max(np.median(pho), 1e-3), *limits)
+        else:
             table[k] = exposure_gain(network_texture, partial_texture, seen & (lab == k), layout, limits, grey=True)
     return table
 
@@ -291,12 +362,13 @@ def guided_completion(network_texture, network_labels, partial_texture, partial_
     (texture (R, R, 3) float32, labels (R, R) int64, the photo's gain per label (L, 3) linear RGB:
     the seen texels of the texture are the photo's times their label's gain, and so must be the
     photo's colours pasted later, :func:`gain_map`)."""
-    seg = guided_labels(network_labels, partial_labels, seen, ctx, cfg)
-    if cfg.exposure not in ("label", "grey", "rgb", "none"):
+    seg = guided_labels(network_labels, partial_labels, seen, ctx, cfg, partial_texture=partial_texture)
+    if cfg.exposure not in ("label", "label-unseen", "grey", "rgb", "none"):
         raise ValueError(f"exposure must be label, grey, rgb or none, got {cfg.exposure!r}")
     n = ctx.num_labels
-    if cfg.exposure == "label":
-        table = label_gains(network_texture, partial_texture, seen, seg, ctx.layout, n, cfg.min_seen)
+    if cfg.exposure in ("label", "label-unseen"):
+        table = label_gains(network_texture, partial_texture, seen, seg, ctx.layout, n, cfg.min_seen,
+                            target="unseen" if cfg.exposure == "label-unseen" else "seen")
     elif cfg.exposure == "none":
         table = np.ones((n, 3), np.float32)
     else:
