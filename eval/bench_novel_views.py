@@ -348,6 +348,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="two subjects, two methods (smoke run)")
     ap.add_argument("--subjects", type=int, default=20)
+    ap.add_argument("--first", type=int, default=0, help="start at this subject (a second process can take the last ones)")
     ap.add_argument("--seed", type=int, default=31, help="held out: training used 0, tuning 1, bench_photo 29")
     ap.add_argument("--res", type=int, default=384)
     ap.add_argument("--methods", default=",".join(METHODS))
@@ -378,7 +379,7 @@ def main():
     work = Path(args.work) / f"seed{args.seed}_res{args.res}"
     recs = {m: [] for m in methods}
     kinds, sheet, sheet_labels = [], [], []
-    for i in tqdm(range(n), desc="bench_novel_views", unit="subject"):
+    for i in tqdm(range(args.first, n), desc="bench_novel_views", unit="subject"):
         sw = work / f"subject_{i:03d}"
         info_path = sw / "subject.json"
         cached = info_path.is_file() and all((sw / m / "record.json").is_file() for m in methods)
@@ -418,7 +419,7 @@ def main():
 
     hard = sum(k["pose_kind"] != "standing" for k in kinds)
     nls, nlt = sum(k["long_sleeves"] for k in kinds), sum(k["long_trousers"] for k in kinds)
-    subj = f"{n} photos {args.res}², seed {args.seed} subjects 0-{n - 1}, outdoor light + backdrop, as a user"
+    subj = f"{n - args.first} photos {args.res}², seed {args.seed} subjects {args.first}-{n - 1}, outdoor light + backdrop, as a user"
     row("subjects", subj, f"{hard} hard poses, {n - hard} standing; {nls} long sleeves, {nlt} long trousers")
     for m in methods:
         rs = recs[m]
