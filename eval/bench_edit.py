@@ -2,7 +2,7 @@
 command, a fresh process) and inside a process that has the models loaded; what each edit keeps
 and changes, on generated subjects whose ground truth is known; the README's pictures.
 
-    python eval/bench_edit.py [--pairs 6] [--figures docs] [--out BENCHMARKS.md]
+    python eval/bench_edit.py [--pairs 4] [--figures docs] [--out BENCHMARKS.md] [--json scores.json]
 
 Subjects are seed 29 of the generator (held out from every network's training). Avatar folders
 are written from the ground truth (completed maps = truth, partial maps = what a frontal camera
@@ -46,10 +46,11 @@ def _cli(args: list[str]) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--pairs", type=int, default=6, help="subject pairs (A, B) = (2k, 2k+1)")
+    ap.add_argument("--pairs", type=int, default=4, help="subject pairs (A, B) = (2k, 2k+1); at least 2")
     ap.add_argument("--cli-runs", type=int, default=2, help="whole-command runs per edit")
     ap.add_argument("--figures", default=None, help="write the README pictures into this folder")
     ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
+    ap.add_argument("--json", default=None, help="also write every score and time here")
     ap.add_argument("--work", default=None, help="folder for the avatars (default: a temporary one)")
     args = ap.parse_args()
 
@@ -102,7 +103,8 @@ def main() -> int:
             scores.append(length_pair_scores(body, completer, length_model, x, y, truth))
 
     # ---------------------------------------------------------------- whole commands
-    a, b = subs[0].folder, subs[1].folder
+    # Subject 0 wears a long-sleeved jacket and shorts, subject 3 short sleeves: the swap shows B's cut.
+    a, b = subs[0].folder, subs[3].folder
     cli = {"texture": [], "swap": [], "length": []}
     for i in range(args.cli_runs):
         cli["texture"].append(_cli(["texture", str(a), "--garment", "upper", "--sample", str(sample_path), "--scale", "0.12", "--out", str(work / f"t{i}")]))
@@ -120,7 +122,7 @@ def main() -> int:
     rows = []
     for e in ("texture", "swap", "length"):
         rows.append((f"diffav edit {e}: whole command (fresh process: imports, body and model load, edit, export, 12-view turntable, report)",
-                     f"{args.cli_runs} runs, subjects 0/1, defaults (views 12, res 192, spp 4)", f"{_stats(cli[e])} s", "< 10 s",
+                     f"{args.cli_runs} runs, subjects 0 (and 3), defaults (views 12, res 192, spp 4)", f"{_stats(cli[e])} s", "< 10 s",
                      "yes" if statistics.median(cli[e]) < 10 else "no"))
         rows.append((f"diffav edit {e}: stage times of one command", "first run", ", ".join(f"{k} {v:.2f} s" for k, v in timings[e].items()), "", ""))
         rows.append((f"diffav edit {e}: the edit itself, models loaded", f"{args.pairs} subjects, torch {threads} threads", f"{_stats(t_edit[e])} s", "", ""))
@@ -147,6 +149,11 @@ def main() -> int:
              f"Generated subjects of seed {SEED} (held out), UV 128², export texture 256², avatar folders from the ground truth "
              "(completed maps = truth, partial maps = a frontal camera's texels); shipped texture/segmentation/displacement and length networks."]
     append_section(args.out, section_text("bench_edit.py", notes, rows))
+    if args.json:
+        from diffav.io.atomic import write_json
+
+        write_json(args.json, {"scores": scores, "edit_s": t_edit, "cli_s": cli, "stage_s": timings, "texture_outside_same": outside_same,
+                               "swap_untouched_same": swap_same, "swap_cut_error": cut_err})
     for r in rows:
         print(" | ".join(r))
     return 0

@@ -226,12 +226,7 @@ def test_length_rule_cuts_where_the_generator_does(body):
 
 def test_length_training_runs_two_steps(tmp_path, body):
     """The length preset's tiny twin trains on UV-space pairs and exports a loadable model."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
-    from configs import preset
-
+    from diffav.completion.presets import preset
     from diffav.completion.training import train_stage
     from diffav.edit.length_pairs import length_pairs
     from diffav.edit.ops import load_length_model

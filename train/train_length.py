@@ -14,11 +14,8 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # configs.py, when run as a script
-
-from configs import preset
-from train import parse_overrides
-
+from diffav.cli.train_cmd import parse_overrides
+from diffav.completion.presets import preset
 from diffav.errors import InputError
 
 
