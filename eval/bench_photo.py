@@ -2,6 +2,15 @@
 BENCHMARKS.md.
 
     .venv/bin/python eval/bench_photo.py [--quick] [--subjects 20] [--seed 29] [--res 384]
+    .venv/bin/python eval/bench_photo.py --speed [--baseline /path/to/older/checkout] [--speed-subjects 2]
+
+``--speed`` times ``diffav avatar`` as a user runs it: one fresh process per photo, the photo
+alone (MediaPipe mask and keypoints), Dr.Jit's kernel cache warm (a warm-up run of each photo
+comes first and is not counted), on the shared real photo ``tests/data/ryota.png`` and 512²
+synthetic photos, at the defaults and with ``--refine``. With ``--baseline`` the same runs of
+another checkout (its package first on PYTHONPATH, the same venv) alternate with this one's, in
+the same benchmark run, and the rows give both times, their ratio, the time of every stage and
+the results (fit IoU, re-render PSNR, garment consistency) side by side.
 
 Subjects: ``--seed 29``, indices 0..N-1, fixed in advance and never used to train (the models
 saw seed 0) or to tune (the refinement was tuned on seed 1, the demo is seed 0). Each synthetic
@@ -141,6 +150,134 @@ def detector_errors(sp) -> dict:
     return {"mask_iou": iou, "keypoint_median_px": float(np.median(err)), "found": bool(det.found)}
 
 
+SPEED_STAGES = ("load", "detect", "fit", "labels", "partial maps", "completion", "assemble", "photo texture", "re-render", "refine",
+                "consistency", "export", "animations")
+
+
+def cli_run(code_root: Path, photo: Path, out: Path, refine: bool) -> dict:
+    """``diffav avatar PHOTO`` in a fresh process with the package of ``code_root``: its wall
+    time (process start to exit), the report's stage times and its results."""
+    import os
+    import subprocess
+
+    env = dict(os.environ, PYTHONPATH=str(code_root))
+    # `python -c` puts the working directory first on sys.path: run from the output folder, so
+    # that code_root's package is the one imported (checked before the job starts).
+    out = out.resolve()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    code = ("import sys, diffav; root = sys.argv.pop(1); assert diffav.__file__.startswith(root), diffav.__file__; "
+            "from diffav.cli.main import main; sys.exit(main())")
+    cmd = [sys.executable, "-c", code, str(Path(code_root).resolve()), "avatar", str(Path(photo).resolve()), "--out", str(out),
+           "--no-progress"] + (["--refine"] if refine else [])
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, env=env, cwd=str(out.parent), capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr[-2000:]}")
+    rep = json.loads((out / "report.json").read_text())
+    m = rep["metrics"]
+    gc = m.get("garment_consistency") or {}
+    return {"wall": wall, "timings": rep["timings_s"], "fit_iou": m["fit"]["silhouette_iou"], "keypoint_error_px": m["fit"]["keypoint_error_px"],
+            "psnr": m["rerender"]["psnr"], "psnr_refined": (m.get("refined") or {}).get("psnr"),
+            "delta_e": (gc.get("worst_delta_e") or {}).get("value"), "spread": (gc.get("worst_spread") or {}).get("value")}
+
+
+def speed(args) -> None:
+    """The ``--speed`` block (see the module docstring)."""
+    from tqdm import tqdm
+
+    import diffav
+    from diffav.body import default_body
+    from diffav.photo.synthetic import synthetic_photo
+
+    work = Path(args.work) / "speed"
+    photos = [("ryota.png (real, 512² RGBA)", "ryota", ROOT / "tests" / "data" / "ryota.png")]
+    if args.speed_subjects:
+        diffav.set_backend()
+        body = default_body()
+        for i in range(args.speed_subjects):
+            files = synthetic_photo(body, seed=args.seed, index=i, res=512, spp=32).write(work / f"subject_{i:03d}")
+            photos.append((f"synthetic 512², seed {args.seed} subject {i}", f"subject_{i:03d}", files["photo"]))
+    versions = [("new", ROOT)] + ([("baseline", Path(args.baseline).resolve())] if args.baseline else [])
+    refined = {key for _, key, _ in photos[: args.speed_refine]}
+    runs = [(name, key, photo, refine, v, root) for name, key, photo in photos for refine in (False, True) for v, root in versions
+            if not refine or key in refined]
+    records: dict = {}
+    for name, key, photo, refine, v, root in tqdm(runs, desc="bench_photo --speed", unit="run"):
+        tag = f"{key}{'_refine' if refine else ''}_{v}"
+        done = work / f"{tag}.json"
+        if done.is_file():
+            records[(name, refine, v)] = json.loads(done.read_text())
+            continue
+        if args.speed_warm and not (work / f"{key}_{v}_warm" / "report.json").is_file():  # fills Dr.Jit's kernel cache
+            cli_run(root, photo, work / f"{key}_{v}_warm", refine=key in refined)
+        rec = cli_run(root, photo, work / tag / "avatar", refine)
+        done.parent.mkdir(parents=True, exist_ok=True)
+        done.write_text(json.dumps(rec))
+        records[(name, refine, v)] = rec
+        print(f"{name}{' --refine' if refine else ''} [{v}]: {rec['wall']:.1f} s wall, fit {rec['timings'].get('fit', 0):.1f} s, "
+              f"refine {rec['timings'].get('refine', 0):.1f} s, fit IoU {rec['fit_iou']:.4f}, PSNR {rec['psnr']:.2f}", flush=True)
+
+    rows = []
+
+    def row(bench, config, value, target="", ok=""):
+        rows.append((bench, config, value, target, ok))
+        print(f"{bench:60s} {config:50s} {value} {target} {ok}", flush=True)
+
+    def rel(a, b):
+        return 100.0 * (a - b) / abs(b) if a is not None and b else float("nan")
+
+    user = "as a user: the photo alone (MediaPipe mask + keypoints, parser labels, default focal); fresh process, warm kernel cache"
+    ratios = {False: [], True: []}
+    for name, key, _ in photos:
+        for refine in (False, True) if key in refined else (False,):
+            job = "--refine" if refine else "default job"
+            new = records[(name, refine, "new")]
+            stages = ", ".join(f"{k} {new['timings'][k]:.1f}" for k in SPEED_STAGES if k in new["timings"])
+            if not args.baseline:
+                row(f"[AS A USER] {job} wall time", f"{name}; {user}", f"{new['wall']:.1f} s")
+                row(f"[AS A USER] {job} stage times (s)", name, stages)
+                continue
+            old = records[(name, refine, "baseline")]
+            r = old["wall"] / new["wall"]
+            ratios[refine].append(r)
+            tgt = "≥ 3×" if refine else "≥ 2.8×"
+            row(f"[AS A USER] {job} wall time: before -> now (ratio)", f"{name}; {user}",
+                f"{old['wall']:.1f} s -> {new['wall']:.1f} s ({r:.2f}×)", tgt, "yes" if r >= (3.0 if refine else 2.8) else "no")
+            row(f"[AS A USER] {job} stage times (s), now", name, stages)
+            row(f"[AS A USER] {job} stage times (s), before", name,
+                ", ".join(f"{k} {old['timings'][k]:.1f}" for k in SPEED_STAGES if k in old["timings"]))
+            checks = [("fit IoU", "fit_iou", "{:.4f}"), ("re-render PSNR", "psnr", "{:.2f} dB")]
+            checks += [("refined PSNR", "psnr_refined", "{:.2f} dB")] if refine else []
+            checks += [("consistency worst ΔE", "delta_e", "{:.2f}"), ("consistency worst spread", "spread", "{:.2f}")]
+            vals = []
+            ok = True
+            for label, key, fmt in checks:
+                a, b = new.get(key), old.get(key)
+                if a is None or b is None:
+                    continue
+                d = rel(a, b)
+                ok &= abs(d) <= 0.5
+                vals.append(f"{label} {fmt.format(b)} -> {fmt.format(a)} ({d:+.2f} %)")
+            row(f"[AS A USER] {job} results: before -> now", name, "; ".join(vals), "within 0.5 %", "yes" if ok else "no")
+    if args.baseline:
+        for refine in (False, True):
+            rs = ratios[refine]
+            if not rs:
+                continue
+            row(f"[AS A USER] {'--refine' if refine else 'default job'} speed-up, mean over the photos", f"{len(rs)} photos, one run",
+                f"{np.mean(rs):.2f}× (min {np.min(rs):.2f}, max {np.max(rs):.2f})", "≥ 3×" if refine else "≥ 2.8×",
+                "yes" if np.min(rs) >= (3.0 if refine else 2.8) else "no")
+    import os
+
+    load = " ".join(f"{x:.1f}" for x in os.getloadavg())
+    base = f" Before: {args.baseline} (the same venv), its runs alternating with this checkout's." if args.baseline else ""
+    append_section(args.out, section_text("bench_photo.py --speed", [
+        f"Machine: {machine()}; load average at the end {load}.{base}{(' ' + args.note) if args.note else ''}",
+        ("Wall time: the `diffav avatar PHOTO --out DIR --no-progress [--refine]` process, start to exit, after a warm-up run of the "
+         "same photo and code (Dr.Jit's kernel cache warm). Stage times from its report.json.")], rows))
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="two subjects (smoke run)")
@@ -152,7 +289,14 @@ def main():
     ap.add_argument("--work", default=str(ROOT / "eval_out" / "bench_photo"), help="finished runs are kept here (resume)")
     ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
     ap.add_argument("--note", default="", help="added to the machine line (e.g. what else was running)")
+    ap.add_argument("--speed", action="store_true", help="time fresh `diffav avatar` processes (see the module docstring)")
+    ap.add_argument("--baseline", default="", help="--speed: another checkout to time side by side (e.g. a git worktree of main)")
+    ap.add_argument("--speed-subjects", type=int, default=2, help="--speed: 512² synthetic photos besides ryota.png")
+    ap.add_argument("--speed-refine", type=int, default=3, help="--speed: the first N photos (ryota.png first) also run with --refine")
+    ap.add_argument("--speed-warm", type=int, default=1, help="--speed: 0 skips the warm-up runs (the kernel cache is known to be warm)")
     args = ap.parse_args()
+    if args.speed:
+        return speed(args)
     blocks = [b for b in args.blocks.split(",") if b]
     if any(b not in BLOCKS for b in blocks):
         sys.exit(f"bench_photo: --blocks takes {', '.join(BLOCKS)}")

@@ -87,8 +87,10 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer repeats and views (smoke run)")
     ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
+    ap.add_argument("--parts", default="path,noise,surface,diff,turntable", help="which benchmarks to run (comma-separated)")
     args = ap.parse_args()
     reps = 1 if args.quick else 3
+    parts = set(args.parts.split(","))
 
     import diffav
 
@@ -102,7 +104,7 @@ def main():
         print(f"{bench:40s} {config:48s} {rows[-1][2]:>14s} {target} {ok}", flush=True)
 
     # Path tracing, per image.
-    for res in (256, 512):
+    for res in (256, 512) if "path" in parts else ():
         rs, _ = body_scene(res, 64)
         for spp in (16, 64, 256):
             t = timed(lambda: render_rgb(rs, spp=spp), reps)
@@ -112,91 +114,108 @@ def main():
             row("path traced RGB", f"{res}² {spp} spp multijitter", t, "s", tgt, ok)
 
     # Noise against a high-spp reference, per sampler, 512² 64 spp.
-    rs, _ = body_scene(512, 64)
-    ref = render_rgb(rs, spp=1024, seed=12345).rgb
-    for sampler in ("independent", "multijitter", "ldsampler", "stratified"):
+    if "noise" in parts:
+        rs, _ = body_scene(512, 64)
+        ref = render_rgb(rs, spp=1024, seed=12345).rgb
+    for sampler in ("independent", "multijitter", "ldsampler", "stratified") if "noise" in parts else ():
         rs_s, _ = body_scene(512, 64, sampler)
         t = timed(lambda: render_rgb(rs_s, spp=64, seed=1), reps)
         err = float(np.sqrt(np.mean((render_rgb(rs_s, spp=64, seed=1).rgb - ref) ** 2)))
         row("noise (RMSE vs 1024 spp) / time", f"512² 64 spp {sampler}", f"{err:.4f} RMSE, {t:.3f} s", "", "default" if sampler == "multijitter" else "")
 
     # Surface (AOV) passes: one ray cast gives uv, part, mask, depth, normal, segmentation.
-    for res in (256, 512):
+    for res in (256, 512) if "surface" in parts else ():
         rs, _ = body_scene(res, 64)
         t = timed(lambda: render_surface(rs), reps)
         tgt, ok = ("< 0.5 s", "yes" if t < 0.5 else "no") if res == 512 else ("", "")
         row("surface passes (full AOV set)", f"{res}² uv+part+mask+depth+normal+seg", t, "s", tgt, ok)
 
     # Differentiable forward + backward, body model included.
-    import torch
+    if "diff" in parts:
+        import torch
 
-    from diffav.body import default_body
-    from diffav.render.bridge import DiffRenderConfig, DiffRenderer
-    from diffav.render.camera import RigConfig, orbit_rig
-    from diffav.render.mesh import body_render_mesh
+        from diffav.body import default_body
+        from diffav.render.bridge import DiffRenderConfig, DiffRenderer
+        from diffav.render.camera import RigConfig, orbit_rig
+        from diffav.render.mesh import body_render_mesh
 
-    body = default_body()
-    out = body()
-    tex = np.full((512, 512, 3), 0.5, np.float32)
-    mesh, split = body_render_mesh(out.vertices[0].numpy(), body.faces.numpy(), body.uv.numpy(), body.uv_faces.numpy(), texture=tex)
-    lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
-    cam = orbit_rig(1, 256, 256, RigConfig(target=tuple(((lo + hi) / 2).tolist()), subject_height=float(hi[1] - lo[1])))[0]
-    vi = torch.from_numpy(split.vertex_index)
-    # The default backward runs on one Dr.Jit thread (bit-identical gradients); the last case is
-    # the same render with the backward on every thread, for the price of that determinism.
-    cases = (("rgb", "direct_projective", "none", True), ("silhouette", "direct_projective", "none", True), ("rgb", "prb", "none", True),
-             ("rgb", "direct_projective", "none", False))
-    for mode, integ, guiding, det in cases:
-        R = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=2, integrator=integ, guiding=guiding, mode=mode, deterministic=det))
-        with torch.no_grad():
-            target = R(torch.from_numpy(mesh.vertices)).detach()
-        shape = torch.full((1, 6), 0.45, requires_grad=True)
-        texp = torch.full((512, 512, 3), 0.4, requires_grad=True)
-        it = [0]
+        body = default_body()
+        out = body()
+        tex = np.full((512, 512, 3), 0.5, np.float32)
+        mesh, split = body_render_mesh(out.vertices[0].numpy(), body.faces.numpy(), body.uv.numpy(), body.uv_faces.numpy(), texture=tex)
+        lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
+        cam = orbit_rig(1, 256, 256, RigConfig(target=tuple(((lo + hi) / 2).tolist()), subject_height=float(hi[1] - lo[1])))[0]
+        vi = torch.from_numpy(split.vertex_index)
+        # The default backward runs on one Dr.Jit thread (bit-identical gradients); the last case is
+        # the same render with the backward on every thread, for the price of that determinism.
+        cases = (("rgb", "direct_projective", "none", True), ("silhouette", "direct_projective", "none", True), ("rgb", "prb", "none", True),
+                 ("rgb", "direct_projective", "none", False))
+        steps = {}
+        for mode, integ, guiding, det in cases:
+            R = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=2, integrator=integ, guiding=guiding, mode=mode, deterministic=det))
+            with torch.no_grad():
+                target = R(torch.from_numpy(mesh.vertices)).detach()
+            shape = torch.full((1, 6), 0.45, requires_grad=True)
+            texp = torch.full((512, 512, 3), 0.4, requires_grad=True)
+            it = [0]
 
-        def step():
-            it[0] += 1
-            v = body(shape=shape).vertices[0][vi]
-            loss = ((R(v, texp, seed=it[0]) - target) ** 2).mean()
-            loss.backward()
+            def step(R=R, shape=shape, texp=texp, target=target, it=it):  # bound now: the steps are kept for the comparison below
+                it[0] += 1
+                v = body(shape=shape).vertices[0][vi]
+                loss = ((R(v, texp, seed=it[0]) - target) ** 2).mean()
+                loss.backward()
 
-        t = timed(step, max(reps, 3) + 2)
-        tgt, ok = ("< 0.5 s", "yes" if t < 0.5 else "no") if integ == "direct_projective" and mode == "rgb" and det else ("", "")
-        backward = "backward on 1 thread (deterministic, the default)" if det else "backward on all threads (deterministic=False)"
-        row("differentiable fwd+bwd (body incl.)", f"256² 2 spp {integ} {mode}, guiding={guiding}, {backward}", t, "s", tgt, ok)
+            steps[(mode, integ, det)] = step
+            t = timed(step, max(reps, 3) + 2)
+            tgt, ok = ("< 0.5 s", "yes" if t < 0.5 else "no") if integ == "direct_projective" and mode == "rgb" and det else ("", "")
+            backward = "backward deterministic (its scattering traversal on 1 thread), the default" if det else "backward on all threads (deterministic=False)"
+            row("differentiable fwd+bwd (body incl.)", f"256² 2 spp {integ} {mode}, guiding={guiding}, {backward}", t, "s", tgt, ok)
 
-    # Turntable job: diffav's own overhead (set-up, conversions, file writing) against the time
-    # the same views take to render alone, in the same process (so JIT kernels are warm for both).
-    import json
+        # The price of determinism: the two rgb cases again, alternating step by step (this shared
+        # machine's speed drifts), medians of each.
+        det_t, free_t = [], []
+        for _ in range(max(reps, 3) + 4):
+            for step, ts in ((steps[("rgb", "direct_projective", True)], det_t), (steps[("rgb", "direct_projective", False)], free_t)):
+                t0 = time.perf_counter()
+                step()
+                ts.append(time.perf_counter() - t0)
+        ratio = statistics.median(det_t) / statistics.median(free_t)
+        row("deterministic / non-deterministic backward", "256² 2 spp direct_projective rgb, fwd+bwd, alternating, medians",
+            f"{statistics.median(det_t):.3f} s / {statistics.median(free_t):.3f} s = {ratio:.2f}×", "", "≤ 1.2×", "yes" if ratio <= 1.2 else "no")
 
-    from diffav.render.camera import Camera
-    from diffav.render.job import RenderJobConfig, run_render
+    if "turntable" in parts:
+        # Turntable job: diffav's own overhead (set-up, conversions, file writing) against the time
+        # the same views take to render alone, in the same process (so JIT kernels are warm for both).
+        import json
 
-    views = 8 if args.quick else 36
-    rs, _ = body_scene(512, 64)
-    # Job and render-only runs alternate, twice each, and the best of each is compared: this
-    # shared 2-core machine's speed drifts by several percent between runs. The render-only
-    # loop renders the very cameras the job wrote, so both frame the body alike.
-    render_only, wall, cams = float("inf"), float("inf"), None
-    for _ in range(1 if args.quick else 2):
-        with tempfile.TemporaryDirectory() as tmp:
-            cfg = RenderJobConfig(out=tmp, views=views, res=512, spp=64, rig="turntable", progress=False, animation="gif")
+        from diffav.render.camera import Camera
+        from diffav.render.job import RenderJobConfig, run_render
+
+        views = 8 if args.quick else 36
+        rs, _ = body_scene(512, 64)
+        # Job and render-only runs alternate, twice each, and the best of each is compared: this
+        # shared 2-core machine's speed drifts by several percent between runs. The render-only
+        # loop renders the very cameras the job wrote, so both frame the body alike.
+        render_only, wall, cams = float("inf"), float("inf"), None
+        for _ in range(1 if args.quick else 2):
+            with tempfile.TemporaryDirectory() as tmp:
+                cfg = RenderJobConfig(out=tmp, views=views, res=512, spp=64, rig="turntable", progress=False, animation="gif")
+                t0 = time.perf_counter()
+                s = run_render(cfg)
+                wall = min(wall, time.perf_counter() - t0)
+                cams = cams or [Camera.from_dict(d) for d in json.loads((Path(tmp) / "cameras.json").read_text())]
             t0 = time.perf_counter()
-            s = run_render(cfg)
-            wall = min(wall, time.perf_counter() - t0)
-            cams = cams or [Camera.from_dict(d) for d in json.loads((Path(tmp) / "cameras.json").read_text())]
-        t0 = time.perf_counter()
-        for i, cam in enumerate(cams):
-            rs.set_camera(cam)
-            render_rgb(rs, seed=i)
-            render_surface(rs)
-        render_only = min(render_only, time.perf_counter() - t0)
-    sec = s["seconds"]
-    row("turntable job", f"{views} views 512² 64 spp, passes {cfg.passes}", f"{wall:.2f} s wall; render alone {render_only:.2f} s", "")
-    ratio = (wall - render_only) / render_only
-    row("turntable overhead / render", f"{views} views (job set-up {sec['setup']:.2f} s, incl. body + texture)", f"{100 * ratio:.1f} %", "", "< 10 %", "yes" if ratio < 0.1 else "no")
-    ratio_noset = (wall - sec["setup"] - render_only) / render_only
-    row("turntable overhead / render, excl. set-up", f"{views} views: writing, previews, GIF, sheet", f"{100 * ratio_noset:.1f} %", "")
+            for i, cam in enumerate(cams):
+                rs.set_camera(cam)
+                render_rgb(rs, seed=i)
+                render_surface(rs)
+            render_only = min(render_only, time.perf_counter() - t0)
+        sec = s["seconds"]
+        row("turntable job", f"{views} views 512² 64 spp, passes {cfg.passes}", f"{wall:.2f} s wall; render alone {render_only:.2f} s", "")
+        ratio = (wall - render_only) / render_only
+        row("turntable overhead / render", f"{views} views (job set-up {sec['setup']:.2f} s, incl. body + texture)", f"{100 * ratio:.1f} %", "", "< 10 %", "yes" if ratio < 0.1 else "no")
+        ratio_noset = (wall - sec["setup"] - render_only) / render_only
+        row("turntable overhead / render, excl. set-up", f"{views} views: writing, previews, GIF, sheet", f"{100 * ratio_noset:.1f} %", "")
 
     append_section(args.out, section_text("bench_render.py", [f"Machine: {machine()}; Mitsuba {backend.variant}."], rows))
 

@@ -198,10 +198,11 @@ def _gradients(renderer, mesh, tex, weights, threads, runs=3, seed=11):
         dr.set_thread_count(before)
 
 
-def test_rgb_backward_is_deterministic_on_several_threads(backend):
+@pytest.mark.parametrize("integrator", ["direct_projective", "prb"])
+def test_rgb_backward_is_deterministic_on_several_threads(backend, integrator):
     """The lit, textured render too: vertex and texel gradients are bit-identical run to run
-    with four Dr.Jit threads (the sampling of the backward runs on all of them, the traversal
-    that scatters on one)."""
+    with four Dr.Jit threads (projective: the sampling of the backward runs on all of them, the
+    traversal that scatters on one; prb: its whole backward on one)."""
     from diffav.render.bridge import DiffRenderConfig, DiffRenderer
 
     rng = np.random.default_rng(2)
@@ -210,10 +211,10 @@ def test_rgb_backward_is_deterministic_on_several_threads(backend):
     R, t = look_at([0.3, 0.2, 2.0], [0, 0, 0])
     cam = Camera(intrinsics(128, 128, 40), R, t, 128, 128)
     preset = ScenePreset(name="test", lights=[], ambient=0.7, background=(0.5, 0.5, 0.5))
-    rgb = DiffRenderer(mesh, cam, preset, DiffRenderConfig(spp=8))
+    rgb = DiffRenderer(mesh, cam, preset, DiffRenderConfig(spp=8, integrator=integrator))
     weights = torch.from_numpy(rng.uniform(0, 1, (128, 128, 3)).astype(np.float32))
     runs = _gradients(rgb, mesh, tex, weights, threads=4)
-    assert all(float(g.abs().max()) > 0 for g in runs[0])
+    assert float(runs[0][-1].abs().max()) > 0  # texels (prb gives no visibility gradients to vertices)
     for r in runs[1:]:
         assert all(torch.equal(a, b) for a, b in zip(r, runs[0]))
 

@@ -172,7 +172,8 @@ class DiffRenderer:
         ``render_ad`` keeps every thread and the traversal after it gets one; the thread count
         is back when ``render_backward`` returns (or raises)."""
         dr = self._dr
-        render_ad, render_backward = integrator.render_ad, integrator.render_backward
+        render_backward = integrator.render_backward
+        render_ad = getattr(integrator, "render_ad", None)  # projective integrators only
 
         def single_thread_render_ad(scene, sensor, seed, spp, mode):
             img = render_ad(scene, sensor, seed, spp, mode)
@@ -183,14 +184,18 @@ class DiffRenderer:
 
         def restoring_render_backward(*args, **kwargs):
             before = dr.thread_count()
+            if render_ad is None:  # prb / direct: their backward scatters as it goes, all of it on one thread
+                dr.sync_thread()
+                dr.set_thread_count(1)
             try:
                 return render_backward(*args, **kwargs)
             finally:
                 dr.sync_thread()
                 dr.set_thread_count(before)
 
-        integrator.render_ad = single_thread_render_ad
         integrator.render_backward = restoring_render_backward
+        if render_ad is not None:
+            integrator.render_ad = single_thread_render_ad
 
     def set_camera(self, camera: Camera) -> None:
         """Change the view (same resolution)."""
