@@ -388,7 +388,7 @@ def main():
         ho = meta.get("held_out", {})
         row("garment parser mIoU (held-out synthetic renders, its model card)", f"{ho.get('views', '?')} views", f"{ho.get('miou', float('nan')):.3f}")
 
-    photos = ROOT.parent / "shared" / "data" / "photos"
+    photos = ROOT / "tests" / "data"  # the shared real photo, as the repository ships it
     if (photos / "ryota.png").is_file() and not args.quick:
         from diffav.photo.pipeline import PhotoAvatarConfig, run_photo_avatar
 
@@ -398,6 +398,8 @@ def main():
         src = ", ".join(f"{k}: {v}" for k, v in rep["input"]["sources"].items())
         row("[AS A USER] real photo ryota.png 512² RGBA", f"{src}; labels {rep['input']['labels']}; default focal",
             f"{t['total'] - t.get('refine', 0):.1f} s + refine {t.get('refine', 0):.1f} s")
+        row("[AS A USER] real photo: stage times (s)", "in-process, --refine, no turntable",
+            ", ".join(f"{k} {t[k]:.1f}" for k in SPEED_STAGES if k in t))
         row("[AS A USER] real photo: fit silhouette IoU, keypoint error", "against MediaPipe's mask",
             f"{m['fit']['silhouette_iou']:.3f}, {m['fit']['keypoint_error_px']:.1f} px")
         row("[AS A USER] real photo: in-view re-render PSNR before -> after --refine", "what --refine optimises, in the mask",
