@@ -1,9 +1,10 @@
 """Unseen-view benchmark: the photo job, given the photo alone, against the true subject from the
 sides and back the photo never saw. Appends a dated section to BENCHMARKS.md and writes a contact
-sheet of the back views (truth | model | each baseline).
+sheet of the back views (truth | each method).
 
-    .venv/bin/python eval/bench_novel_views.py [--quick] [--subjects 20] [--seed 31] [--res 384]
-        [--methods model,mirror,telea,mean-part,prior] [--work DIR] [--out BENCHMARKS.md]
+    .venv/bin/python eval/bench_novel_views.py [--quick] [--subjects 20] [--first 0] [--seed 31] [--res 384]
+        [--methods model,guided,mirror,telea,mean-part,prior] [--work DIR] [--out BENCHMARKS.md]
+        [--sheet eval_out/bench_novel_views/back_views.png]
 
 Subjects: ``--seed 31``, indices 0..N-1, fixed in advance and used for nothing else (the models
 were trained on seed 0, the refinement tuned on seed 1, bench_photo.py uses seed 29). Even indices
@@ -355,6 +356,8 @@ def main():
     ap.add_argument("--work", default=str(ROOT / "eval_out" / "bench_novel_views"), help="finished runs are kept here (resume)")
     ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
     ap.add_argument("--note", default="", help="added to the machine line (e.g. what else was running)")
+    ap.add_argument("--sheet", default=str(ROOT / "eval_out" / "bench_novel_views" / "back_views.png"),
+                    help="contact sheet of the back views (truth | each method)")
     args = ap.parse_args()
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     if args.quick:
@@ -454,8 +457,9 @@ def main():
                 row(f"[{m}] {what} survive: subjects keeping ≥{KEEP:.0%} of the texels labelled | mean share (all | unseen)",
                     cfg + f", {len(sv)} wearing them", f"{kept}/{len(sv)} | {np.mean([s['kept'] for s in sv]):.1%} | "
                     f"{stat([s['kept_unseen'] for s in sv], '{:.3f}')}")
-    sheet_path = Path(args.out).with_name(Path(args.out).stem + "_novel_views_back.png")
+    sheet_path = Path(args.sheet)
     if sheet:
+        sheet_path.parent.mkdir(parents=True, exist_ok=True)
         write_png(sheet_path, contact_sheet(sheet, columns=1 + len(methods), labels=sheet_labels, tile=192))
         print(f"wrote {sheet_path}")
     models_note = "shipped completion models" if (shipped_models_dir() / "texture.safetensors").is_file() else "NO shipped models"
@@ -465,7 +469,7 @@ def main():
         f"Machine: {machine()}; torch threads {torch.get_num_threads()}; {models_note}; load average at the end {load}.{note}",
         ("Unseen views only, no ground truth given to the job: photos under a light and backdrop training never used "
          "(scenes/outdoor.json over a sky / ground backdrop), run as a user would, each completion method through the same job. "
-         f"ΔE00 is of each garment's mean colour over the truth's label pixels. Back views: `{sheet_path.name}` (truth | "
+         f"ΔE00 is of each garment's mean colour over the truth's label pixels. Back views: `{sheet_path.relative_to(ROOT) if sheet_path.is_relative_to(ROOT) else sheet_path}` (truth | "
          + " | ".join(methods) + ").")], rows))
 
 
