@@ -61,7 +61,6 @@ class KeypointModel:
         """(B, J, 4, 4) Anny's rest bone poses of blend coefficients (B, C): its rest model
         without the rest vertices (the cached-orientation variant Anny ships with)."""
         import roma
-
         from anny.skinning.skinning import apply_linear_blendshape
 
         m = self.body._anny
