@@ -51,9 +51,11 @@ class PhotoAvatarConfig:
         labels: garment label image of the photo's size (0 background, 1 skin, 2 face, 3 hair,
             4 upper, 5 lower, 6 shoes). Wins over the garment parser.
         models: folder of the completion models; None: the shipped ones.
-        completion: how the texture and segmentation are completed: 'model' (the networks),
-            'guided' (the networks held to the photo's garment colours and the structural prior,
-            with the long-sleeve and hair rules of :mod:`diffav.completion.guided`), or a
+        completion: how the texture and segmentation are completed: 'guided' (the default:
+            the networks' labels with the long-sleeve and hair rules of
+            :mod:`diffav.completion.guided`, the photo brought per garment to the networks'
+            brightness, and the structural prior's colours), 'model' (the networks as they
+            are), or a
             baseline through the very same job: 'mirror' (the body's 3D reflections), 'telea'
             (inpainting in UV), 'mean-part' (each body part's mean colour, majority label) or
             'prior' (the structural prior on the networks' segmentation: same-label 3D mirror,
@@ -88,7 +90,11 @@ class PhotoAvatarConfig:
     keypoints: str | None = None
     labels: str | None = None
     models: str | None = None
-    completion: str = "model"
+    # guided, not the bare networks: on 20 held-out photos as a user (bench_novel_views, seed 31)
+    # it ties them on unseen-view PSNR (12.48 vs 12.49 dB), wins on garment colour (ΔE00 9.8 vs
+    # 11.4) and consistency, and keeps every long sleeve (8/8 vs 5/8); the networks' backs are
+    # pastel smudges on real photos.
+    completion: str = "guided"
     parser: str | None = None
     focal_px: float | None = None
     focal_35mm: float = 50.0
