@@ -136,11 +136,35 @@ def _fast_blend_shape_parser():
         full_model.load_blend_shape = original
 
 
+def _import_roma_lazily() -> None:
+    """Import roma (anny imports it) without importing all of ``torch._dynamo``: roma's module
+    body wraps two functions in ``torch._dynamo.disable``, which costs 2.6 s of every cold start
+    that loads the body (most of a ``diffav edit`` start-up). ``torch._disable_dynamo`` is the
+    same wrapper, importing dynamo only on its first call, so roma's import gets that instead;
+    any other use of ``torch._dynamo`` afterwards imports the real module as before."""
+    if "roma" in sys.modules or "torch._dynamo" in sys.modules:
+        return
+    import types
+
+    shim = types.SimpleNamespace(disable=torch._disable_dynamo)
+    torch._dynamo = shim
+    try:
+        import roma  # noqa: F401
+    except AttributeError:  # a roma that needs more of torch._dynamo: import it the normal way
+        for name in [m for m in sys.modules if m == "roma" or m.startswith("roma.")]:
+            del sys.modules[name]
+    finally:
+        if torch.__dict__.get("_dynamo") is shim:
+            del torch._dynamo
+    import roma  # noqa: F401,F811
+
+
 def _new_anny():
     """``anny.Anny()`` as diffav uses it (every default: rig ``anny``, topology ``anny``, no local
     changes, no facial actions, compact phenotype blend shapes), float64 as anny builds it."""
     import fcntl
 
+    _import_roma_lazily()
     import anny  # heavy: imports warp; kept out of `import diffav`
 
     # anny writes its cache entries in place, so two processes building it at once (two tests,
@@ -173,6 +197,7 @@ def _load_anny(dtype: torch.dtype):
     # warp prints a banner, a CUDA-driver notice and kernel-compile lines from native code on
     # import and on the first skinning call; keep them out of CLI output. Errors still raise.
     with _quiet_native_output():
+        _import_roma_lazily()
         import anny
 
         model = _new_anny().to(dtype)
