@@ -129,27 +129,6 @@ class DemoSettings:
         return self
 
 
-class _Stages:
-    """Times the stages and moves the progress bar."""
-
-    def __init__(self, progress: bool):
-        from tqdm import tqdm
-
-        self.seconds: dict[str, float] = {}
-        self.bar = tqdm(total=len(STAGES), desc="demo", unit="stage", disable=not progress)
-
-    def run(self, name: str, fn, *args, **kwargs):
-        self.bar.set_postfix_str(name)
-        t0 = time.perf_counter()
-        result = fn(*args, **kwargs)
-        self.seconds[name] = round(self.seconds.get(name, 0.0) + time.perf_counter() - t0, 3)
-        self.bar.update(1)
-        return result
-
-    def close(self):
-        self.bar.close()
-
-
 def run_demo(cfg: DemoSettings) -> dict:
     """Run the demo (see the module docstring); returns the report (also ``report.json``).
 
@@ -162,7 +141,7 @@ def run_demo(cfg: DemoSettings) -> dict:
     from diffav.body import default_body
     from diffav.completion.model import Completer, shipped_models_dir
     from diffav.io.atomic import check_writable_dir, ensure_writable_dir
-    from diffav.photo.pipeline import PhotoAvatarConfig, photo_avatar
+    from diffav.photo.pipeline import PhotoAvatarConfig, Stages, photo_avatar
 
     t_start = time.perf_counter()
     cfg.validate()
@@ -192,7 +171,7 @@ def run_demo(cfg: DemoSettings) -> dict:
                             turntable_res=cfg.turntable_res, progress=cfg.progress).validate()
     out = ensure_writable_dir(cfg.out)
 
-    st = _Stages(cfg.progress)
+    st = Stages(cfg.progress, len(STAGES), desc="demo")
     try:
         subj, scan_mesh = st.run("subject", synthetic_subject, body, cfg)
         photo = st.run("photo", render_photo, scan_mesh, cfg)

@@ -147,11 +147,11 @@ class PhotoAvatarConfig:
 class Stages:
     """Times the stages and moves a progress bar."""
 
-    def __init__(self, progress: bool, total: int):
+    def __init__(self, progress: bool, total: int, desc: str = "avatar"):
         from tqdm import tqdm
 
         self.seconds: dict[str, float] = {}
-        self.bar = tqdm(total=total, desc="avatar", unit="stage", disable=not progress)
+        self.bar = tqdm(total=total, desc=desc, unit="stage", disable=not progress)
 
     def run(self, name: str, fn, *args, **kwargs):
         self.bar.set_postfix_str(name)
