@@ -76,20 +76,10 @@ class StageModel:
             InputError: missing, truncated or corrupt file; not a diffav completion model; a
                 model of another stage; weights that do not fit the stored configuration.
         """
-        from safetensors import SafetensorError, safe_open
-        from safetensors.torch import load_file
+        from diffav.io.weights import read_weights
 
+        sd, md = read_weights(path, FORMAT, "completion model", missing="model file")
         path = Path(path)
-        if not path.is_file():
-            raise InputError(f"{path}: model file not found")
-        try:
-            with safe_open(str(path), "pt") as f:
-                md = f.metadata() or {}
-            sd = load_file(str(path))
-        except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
-            raise InputError(f"{path}: not a readable safetensors model ({' '.join(str(exc).split())[:120]}); is it truncated or corrupt?") from None
-        if md.get("format") != FORMAT:
-            raise InputError(f"{path}: not a diffav completion model (format {md.get('format')!r}, expected {FORMAT!r})")
         got = md.get("stage")
         if stage is not None and got != stage:
             raise InputError(f"{path}: this is a {got} model, but the {stage} stage was asked for")

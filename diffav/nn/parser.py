@@ -126,20 +126,10 @@ class GarmentParser:
         Raises:
             InputError: missing, truncated or corrupt file, or not a diffav garment parser.
         """
-        from safetensors import SafetensorError, safe_open
-        from safetensors.torch import load_file
+        from diffav.io.weights import read_weights
 
+        sd, md = read_weights(path, FORMAT, "garment parser", missing="garment parser weights")
         path = Path(path)
-        if not path.is_file():
-            raise InputError(f"{path}: garment parser weights not found")
-        try:
-            with safe_open(str(path), "pt") as f:
-                md = f.metadata() or {}
-            sd = load_file(str(path))
-        except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
-            raise InputError(f"{path}: not a readable safetensors file ({' '.join(str(exc).split())[:120]})") from None
-        if md.get("format") != FORMAT:
-            raise InputError(f"{path}: not a diffav garment parser (format {md.get('format')!r}, expected {FORMAT!r})")
         try:
             cfg = ParserConfig(**json.loads(md["config"]))
             meta = json.loads(md.get("meta", "{}"))
