@@ -84,3 +84,19 @@ def test_cache_dir_follows_anny_cache_dir(monkeypatch, tmp_path):
     (tmp_path / "v14").mkdir()
     (tmp_path / "v14" / "x.safetensors").write_bytes(b"")
     assert not anny_body._cache_is_empty()
+
+
+def test_loading_the_body_keeps_torch_dynamo_out_and_roma_working():
+    # roma's import wraps two functions in torch._dynamo.disable; diffav hands it torch's lazy
+    # twin, so a cold start that loads the body (diffav edit) does not import all of dynamo.
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, torch; from diffav.body import default_body; b = default_body(); "
+        "assert 'torch._dynamo' not in sys.modules, 'torch._dynamo was imported'; "
+        "import roma; R = roma.rotvec_to_rotmat(torch.tensor([[0.1, 0.2, 0.3]])); "
+        "U = roma.special_procrustes(R + 0.01); assert torch.allclose(U, R, atol=0.05); print('ok')"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
