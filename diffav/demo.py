@@ -195,10 +195,10 @@ def run_demo(cfg: DemoSettings) -> dict:
 
 def synthetic_subject(body, cfg: DemoSettings):
     """The synthetic subject and its scan as a render mesh (textured, labelled in body UV)."""
+    from diffav.core.mesh import body_render_mesh
     from diffav.data.synth.config import get_preset
     from diffav.data.synth.generate import generate_subject
     from diffav.io.images import srgb_to_linear
-    from diffav.render.mesh import body_render_mesh
 
     subj = generate_subject(body, cfg.seed, cfg.index, get_preset("default"), uv_res=cfg.gt_uv_res, texture_res=cfg.scan_texture_res)
     s = subj.scan

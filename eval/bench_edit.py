@@ -58,10 +58,10 @@ def main() -> int:
 
     from diffav.body import default_body
     from diffav.completion.model import Completer
-    from diffav.data.textures import GARMENT_LABELS
+    from diffav.core.labels import GARMENT_LABELS
     from diffav.edit.evaluate import length_pair_scores
     from diffav.edit.folder import read_avatar
-    from diffav.edit.ops import load_length_model, length_edit, swap_edit, texture_edit
+    from diffav.edit.ops import length_edit, load_length_model, swap_edit, texture_edit
     from diffav.edit.synthetic import synthetic_avatar, write_synthetic_avatar
 
     upper = GARMENT_LABELS.index("upper")

@@ -33,7 +33,7 @@ networks), ``guided`` (the networks held to the structural prior,
 
 Scores, in the views the photo never saw (photo + 90, 135, 180, 225, 270 degrees):
 
-- masked PSNR and SSIM from :func:`diffav.avatar.demo.turned_views`: the truth's scan and the
+- masked PSNR and SSIM from :func:`diffav.demo.turned_views`: the truth's scan and the
   avatar under the same even light, each camera turned about its own body's hips about the true
   vertical, so the scale and depth that one photo leaves open do not count;
 - per garment label (skin, hair, upper, lower, shoes), the CIEDE2000 difference of the mean colour

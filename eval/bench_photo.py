@@ -78,8 +78,8 @@ CHECK_YAWS = (0.0, 90.0, 135.0, 180.0, 225.0, 270.0)  # 0: the photo's own view,
 
 def scan_mesh(sp):
     """The true subject's textured scan as a RenderMesh (as synthetic_photo renders it)."""
+    from diffav.core.mesh import body_render_mesh
     from diffav.io.images import srgb_to_linear
-    from diffav.render.mesh import body_render_mesh
 
     s, subj = sp.subject.scan, sp.subject
     mesh, _ = body_render_mesh(s.vertices, s.faces, s.uv, s.uv_faces, texture=srgb_to_linear(subj.texture / 255.0).astype(np.float32),
@@ -89,12 +89,12 @@ def scan_mesh(sp):
 
 def truth_checks(body, sp, result) -> dict:
     """The avatar against the true subject from the photo camera turned by each of CHECK_YAWS,
-    with the demo's alignment (:func:`diffav.avatar.demo.turned_views`: each camera turns about
+    with the demo's alignment (:func:`diffav.demo.turned_views`: each camera turns about
     its own body's hips, about the true vertical, so the scale and depth that one photo leaves
     open do not count): masked PSNR, SSIM and silhouette IoU per yaw, and the fitted / true hip depth."""
     import torch
 
-    from diffav.avatar.demo import turned_views
+    from diffav.demo import turned_views
 
     with torch.no_grad():
         joints = body(pose=torch.from_numpy(sp.pose)[None].to(body.dtype), shape=torch.from_numpy(sp.shape)[None].to(body.dtype)).joints[0]
@@ -307,7 +307,7 @@ def main():
     import diffav
     from diffav.body import default_body
     from diffav.completion.model import shipped_models_dir
-    from diffav.photo.parser import GarmentParser, shipped_parser_path
+    from diffav.nn.parser import GarmentParser, shipped_parser_path
     from diffav.photo.synthetic import synthetic_photo
 
     diffav.set_backend()

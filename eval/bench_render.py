@@ -135,9 +135,9 @@ def main():
         import torch
 
         from diffav.body import default_body
+        from diffav.core.mesh import body_render_mesh
         from diffav.render.bridge import DiffRenderConfig, DiffRenderer
         from diffav.render.camera import RigConfig, orbit_rig
-        from diffav.render.mesh import body_render_mesh
 
         body = default_body()
         out = body()

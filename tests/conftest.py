@@ -49,7 +49,7 @@ def body64():
 
 def quad_mesh(n: int = 4, size: float = 1.0, texture: np.ndarray | None = None, name: str = "quad"):
     """A textured n x n grid quad in the z = 0 plane, facing +Z."""
-    from diffav.render.mesh import RenderMesh
+    from diffav.core.mesh import RenderMesh
 
     xs = np.linspace(-size / 2, size / 2, n + 1)
     X, Y = np.meshgrid(xs, xs)

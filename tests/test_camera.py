@@ -5,9 +5,17 @@ import numpy as np
 import pytest
 import trimesh
 
+from diffav.core.mesh import RenderMesh
 from diffav.errors import InputError
-from diffav.render.camera import Camera, frontal_rig, intrinsics, look_at, make_rig, orbit_rig, turntable_rig
-from diffav.render.mesh import RenderMesh
+from diffav.render.camera import (
+    Camera,
+    frontal_rig,
+    intrinsics,
+    look_at,
+    make_rig,
+    orbit_rig,
+    turntable_rig,
+)
 
 
 def _marker(centre, radius=0.05):

@@ -45,8 +45,8 @@ def write_subject(folder: Path, body, *, uv_res=64, seed=0, smooth=False, subdiv
     """A subject folder: scan.obj/.mtl/.png in body UV, face labels, gt maps, params.json last."""
     from PIL import Image
 
+    from diffav.core.mesh import split_uv_seams
     from diffav.io.images import linear_to_srgb8, write_exr
-    from diffav.render.mesh import split_uv_seams
     from diffav.uv.textures import garment_face_labels, procedural_body_texture
 
     folder.mkdir(parents=True, exist_ok=True)

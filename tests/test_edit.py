@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-from diffav.data.textures import GARMENT_LABELS
+from diffav.core.labels import GARMENT_LABELS
 
 UPPER, LOWER = GARMENT_LABELS.index("upper"), GARMENT_LABELS.index("lower")
 # Subjects of a synth seed that neither the completion networks (seed 0) nor the length network

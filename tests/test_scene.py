@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import trimesh
 
+from diffav.core.mesh import RenderMesh
 from diffav.errors import InputError
 from diffav.render.camera import RigConfig, orbit_rig
-from diffav.render.mesh import RenderMesh
 from diffav.render.scene import RenderScene, RenderSettings, auto_sampler, load_preset
 
 

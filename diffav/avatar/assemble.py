@@ -174,10 +174,10 @@ def avatar_render_mesh(avatar: Avatar, name: str = "avatar"):
     uv; the texture linearised; the segmentation as its label map.
 
     Returns:
-        (:class:`~diffav.render.mesh.RenderMesh`, :class:`~diffav.render.mesh.SeamSplit`).
+        (:class:`~diffav.core.mesh.RenderMesh`, :class:`~diffav.core.mesh.SeamSplit`).
     """
+    from diffav.core.mesh import body_render_mesh
     from diffav.io.images import srgb_to_linear
-    from diffav.render.mesh import body_render_mesh
 
     return body_render_mesh(
         avatar.vertices, avatar.faces, avatar.uv, avatar.uv_faces,

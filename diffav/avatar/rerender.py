@@ -110,8 +110,8 @@ class LitScene:
 
 def lit_scene(meshes, camera, appearance=None, spp: int = 16) -> LitScene:
     """A :class:`~diffav.render.scene.RenderScene` under an appearance (lights, ambient and
-    background of :mod:`diffav.data.dataset.appearance`; None: the studio preset's own)."""
-    from diffav.data.dataset.appearance import apply_appearance, neutral_appearance
+    background of :mod:`diffav.render.lighting`; None: the studio preset's own)."""
+    from diffav.render.lighting import apply_appearance, neutral_appearance
     from diffav.render.scene import RenderScene, RenderSettings, load_preset
 
     base = load_preset("studio")
@@ -125,7 +125,7 @@ def lit_scene(meshes, camera, appearance=None, spp: int = 16) -> LitScene:
 def render_view(lit: LitScene, camera, spp: int, seed: int = 0) -> View:
     """Path trace ``camera`` in a :func:`lit_scene`, composited over its appearance's
     background, with the exact surface mask."""
-    from diffav.data.dataset.appearance import background_image
+    from diffav.render.lighting import background_image
     from diffav.render.passes import render_surface
 
     rs = lit.scene
@@ -141,7 +141,7 @@ def rerender_check(avatar_mesh, camera, photo: np.ndarray, mask: np.ndarray, app
     """Render the avatar as the photo was taken and compare.
 
     Args:
-        avatar_mesh: the avatar's :class:`~diffav.render.mesh.RenderMesh`.
+        avatar_mesh: the avatar's :class:`~diffav.core.mesh.RenderMesh`.
         camera: the photo's camera. photo: (H, W, 3) sRGB in [0, 1] (uint8 is accepted).
         mask: (H, W) bool person mask of the photo. appearance: the photo's lighting, if known.
 

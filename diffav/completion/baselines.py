@@ -26,10 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from diffav.completion.context import UVContext
+from diffav.completion.prior import NO_EVIDENCE_GREY, structural_prior
 from diffav.errors import InputError
 
-# The colour an unseen texel gets when nothing at all was seen (no evidence to spread).
-NO_EVIDENCE_GREY = 0.5
 # The label an unseen texel gets when no label was seen: skin covers most bodies' extremities.
 NO_EVIDENCE_LABEL = 1
 
@@ -266,8 +265,6 @@ def complete_with(name: str, texture, visible, labels, ctx: UVContext, segmentat
     """
     key = completion_name(name)
     if key == "prior":
-        from diffav.completion.prior import structural_prior
-
         tex = _texture(texture)
         seg = mirror_fill_labels(labels, visible, ctx) if segmentation is None else _labels(segmentation)
         seen = seen_texels(visible, ctx.layout)

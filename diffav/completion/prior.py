@@ -33,8 +33,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from diffav.completion.baselines import NO_EVIDENCE_GREY
 from diffav.uv.mirror import REFLECTIONS, MirrorMaps
+
+# The colour an unseen texel gets when nothing at all was seen (no evidence to spread).
+NO_EVIDENCE_GREY = 0.5
 
 # Farthest a nearest-texel copy may come from: along the body (metres) ...
 MAX_NEAREST_M = 0.15

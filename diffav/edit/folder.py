@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from diffav.data.textures import GARMENT_LABELS
+from diffav.core.labels import GARMENT_LABELS
 from diffav.errors import InputError
 
 MAPS = ("texture.png", "segmentation.png", "displacement.exr", "partial_texture.png", "partial_segmentation.png",

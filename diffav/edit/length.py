@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diffav.data.textures import GARMENT_LABELS
+from diffav.core.labels import GARMENT_LABELS
 from diffav.errors import InputError
 
 SKIN, UPPER, LOWER = (GARMENT_LABELS.index(n) for n in ("skin", "upper", "lower"))

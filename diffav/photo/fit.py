@@ -241,9 +241,9 @@ class SilhouetteTarget:
     def __init__(self, body, mask: np.ndarray, K: np.ndarray, res: int, spp: int):
         import cv2
 
+        from diffav.core.mesh import body_render_mesh
         from diffav.render.bridge import DiffRenderConfig, DiffRenderer
         from diffav.render.camera import Camera
-        from diffav.render.mesh import body_render_mesh
 
         h, w = mask.shape
         s = res / max(h, w)
@@ -308,7 +308,7 @@ def surface_iou(vertices: np.ndarray, body, camera, mask: np.ndarray) -> float:
 
 def body_surface(vertices: np.ndarray, body, camera, label_map=None, texture=None):
     """The exact surface passes of the body (vertices (V, 3)) seen by ``camera``."""
-    from diffav.render.mesh import body_render_mesh
+    from diffav.core.mesh import body_render_mesh
     from diffav.render.passes import render_surface
     from diffav.render.scene import RenderScene, RenderSettings, load_preset
 

@@ -240,14 +240,14 @@ def garment_labels(photo, evidence, cfg: PhotoAvatarConfig, body, fit):
     body's part prior (skin, face, upper, lower, shoes by body part) when there is no parser."""
     if evidence.labels is not None:
         return evidence.labels, "user"
-    from diffav.photo.parser import GarmentParser, shipped_parser_path
+    from diffav.nn.parser import GarmentParser, shipped_parser_path
 
     path = Path(cfg.parser) if cfg.parser else shipped_parser_path()
     if cfg.parser or path.is_file():
         parser = GarmentParser.load(path)
         return parser.parse(photo.srgb, evidence.mask), f"parser ({path.name})"
-    from diffav.data.textures import garment_face_labels
     from diffav.photo.fit import body_surface
+    from diffav.uv.textures import garment_face_labels
 
     surf = body_surface(fit.clothed_vertices, body, fit.camera)
     face_lab = garment_face_labels(body)

@@ -68,6 +68,7 @@ def synthetic_photo(body, seed: int = 0, index: int = 0, res: int = 256, yaw_deg
     import torch
 
     from diffav.avatar.rerender import lit_scene, render_view
+    from diffav.core.mesh import body_render_mesh
     from diffav.core.seeds import stable_seed
     from diffav.data.synth.config import get_preset
     from diffav.data.synth.generate import generate_subject
@@ -76,7 +77,6 @@ def synthetic_photo(body, seed: int = 0, index: int = 0, res: int = 256, yaw_deg
     from diffav.render.camera import orbit_camera
     from diffav.render.framing import FRONTAL_MARGIN, ORBIT_ELEVATION, framing
     from diffav.render.lighting import random_appearance
-    from diffav.render.mesh import body_render_mesh
     from diffav.render.scene import load_preset
 
     subj = generate_subject(body, seed, index, get_preset(preset), uv_res=uv_res, texture_res=texture_res)

@@ -77,13 +77,13 @@ def refine_registration(body, space, fit: BodyFit, scan, target: SurfaceTarget, 
     """
     import time
 
+    from diffav.core.mesh import body_render_mesh
     from diffav.registration.bake import bake_texture
     from diffav.registration.closest import MeshQuery
     from diffav.registration.metrics import silhouette_iou
     from diffav.registration.views import framing
     from diffav.render.bridge import DiffRenderConfig, DiffRenderer
     from diffav.render.camera import orbit_camera
-    from diffav.render.mesh import body_render_mesh
     from diffav.render.scene import load_preset
     from diffav.uv import vertex_normals
 

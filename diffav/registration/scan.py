@@ -110,8 +110,8 @@ class InputScan:
         return (out / np.maximum(cnt, 1)[:, None]).astype(np.float32)
 
     def render_meshes(self, name: str = "scan"):
-        """The scan as :class:`~diffav.render.mesh.RenderMesh` es, one per colour part."""
-        from diffav.render.mesh import RenderMesh
+        """The scan as :class:`~diffav.core.mesh.RenderMesh` es, one per colour part."""
+        from diffav.core.mesh import RenderMesh
 
         meshes = []
         for i, p in enumerate(self.parts):

@@ -18,10 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from diffav.core.mesh import RenderMesh
 from diffav.errors import InputError
 from diffav.render.backend import ensure_backend
 from diffav.render.camera import Camera
-from diffav.render.mesh import RenderMesh
 from diffav.render.scene import RenderScene, RenderSettings, ScenePreset, load_preset
 
 

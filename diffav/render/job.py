@@ -17,7 +17,12 @@ from typing import Literal
 import numpy as np
 
 from diffav.errors import InputError
-from diffav.io.atomic import check_writable_dir, ensure_writable_dir, remove_temporaries, write_json
+from diffav.io.atomic import (
+    check_writable_dir,
+    ensure_writable_dir,
+    remove_temporaries,
+    write_json,
+)
 from diffav.io.images import write_png
 
 log = logging.getLogger(__name__)
@@ -151,7 +156,7 @@ def default_body_meshes(texture_res: int = 1024, seed: int = 0):
         ([RenderMesh], info dict).
     """
     from diffav.body import default_body
-    from diffav.render.mesh import body_render_mesh
+    from diffav.core.mesh import body_render_mesh
     from diffav.uv.textures import procedural_body_texture
 
     body = default_body()
@@ -259,11 +264,11 @@ def run_render(cfg: RenderJobConfig) -> dict:
     rendered = skipped = 0
     frames: list[np.ndarray] = []
     names: list[str] = []
-    from tqdm import tqdm
-
     # Files of view i are written on a worker thread while view i + 1 renders: Dr.Jit releases
     # the GIL while its kernels run, and EXR/PNG compression is most of diffav's own overhead.
     from concurrent.futures import ThreadPoolExecutor
+
+    from tqdm import tqdm
 
     pending = None  # (future, frame index) of the view being written
 

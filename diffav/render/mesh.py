@@ -1,11 +1,9 @@
-"""Meshes as the renderer sees them: :mod:`diffav.core.mesh` (pure numpy, so io/ can build them
-without importing the renderer), and moving a mesh of a built scene."""
+"""Moving a mesh of a built scene. The meshes themselves (RenderMesh, seams) are
+:mod:`diffav.core.mesh`: pure numpy, so io/ can build them without importing the renderer."""
 
 from __future__ import annotations
 
 import numpy as np
-
-from diffav.core.mesh import RenderMesh, SeamSplit, body_render_mesh, split_uv_seams  # noqa: F401  re-export
 
 
 def set_vertex_positions(rs, name: str, vertices: np.ndarray, update: bool = True) -> None:

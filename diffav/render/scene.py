@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from diffav import paths
+from diffav.core.mesh import RenderMesh
 from diffav.errors import InputError
 from diffav.render.backend import ensure_backend
 from diffav.render.camera import Camera
-from diffav.render.mesh import RenderMesh
 
 # Mitsuba's camera looks down +Z with +X to the left and +Y up; OpenCV's has +X right, +Y down.
 CV_TO_MI = np.diag([-1.0, -1.0, 1.0, 1.0])

@@ -11,9 +11,9 @@ import numpy as np
 def render_scan(scan, texture: np.ndarray, res: int = 256, spp: int = 16, yaws=(0.0, math.pi)) -> list[np.ndarray]:
     """(res, res, 3) uint8 sRGB renders of a :class:`ScanMesh` with its sRGB uint8 texture,
     one per camera yaw (0 is the front)."""
+    from diffav.core.mesh import RenderMesh, split_uv_seams
     from diffav.io.images import linear_to_srgb8, srgb_to_linear
     from diffav.render.camera import RigConfig, orbit_camera
-    from diffav.render.mesh import RenderMesh, split_uv_seams
     from diffav.render.passes import render_rgb
     from diffav.render.scene import RenderScene, RenderSettings, load_preset
 
