@@ -245,6 +245,21 @@ def test_executable_bad_texture_and_bad_res_no_traceback(files, tmp_path):
         assert not (tmp_path / "o").exists()
 
 
+def test_console_script_fast_exit_keeps_output_and_exit_code(tmp_path):
+    """The console script leaves through os._exit (no interpreter teardown): what the command
+    printed into a pipe (block-buffered) must still arrive whole, and the exit code must be main's."""
+    import tomllib
+
+    scripts = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts["diffav"] == "diffav.cli.main:entry"
+    code = "import sys; from diffav.cli.main import entry; sys.argv = ['diffav', *sys.argv[1:]]; entry()"
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # a pipe buffers, as for users
+    ok = subprocess.run([sys.executable, "-c", code, "info", "--no-body"], capture_output=True, text=True, timeout=120, cwd=tmp_path, env=env)
+    assert ok.returncode == 0 and ok.stdout.startswith("mitsuba variant:") and ok.stdout.endswith("\n")
+    bad = subprocess.run([sys.executable, "-c", code, "render", "--res", "0", "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=120, cwd=tmp_path, env=env)
+    _assert_clean_error(bad.returncode, bad.stderr, "--res")
+
+
 def test_interrupt_and_os_errors_are_one_line(capsys, monkeypatch, files, tmp_path):
     import diffav.render.job as job_mod
 

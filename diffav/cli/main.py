@@ -162,5 +162,24 @@ def main(argv: list[str] | None = None) -> int:
     return run_guarded(fn, cfg, hint)
 
 
+def entry() -> None:
+    """The ``diffav`` console script: :func:`main`, then an exit without the interpreter's teardown.
+
+    Tearing down torch, Dr.Jit and warp takes 0.5-1.3 s on 2 cores (measured on ``diffav edit``)
+    and does nothing for a finished command: every output is written, closed and renamed into
+    place before ``main`` returns. So Python's own buffers and log handlers are flushed and the
+    process ends with ``os._exit``. An exception ``main`` did not handle (a bug) leaves the normal
+    way, with its traceback. In-process callers (tests, scripts) call ``main`` and keep a normal exit.
+    """
+    import logging
+    import os
+
+    rc = main()
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(int(rc or 0))
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
