@@ -108,6 +108,10 @@ def test_swap_keeps_a_s_untouched_garments_bit_identical(folders, body, complete
     # B's seen garment texels are in A's partial texture now, as they were in B's.
     seen_b = b.visibility & (b.partial_segmentation == UPPER)
     assert np.array_equal(m.partial_texture[seen_b], b.partial_texture[seen_b])
+    # Its unseen texels (the back) are B's completed garment, not the network's new guess.
+    from_b = (m.segmentation == UPPER) & (b.segmentation == UPPER) & ~seen_b
+    assert from_b.sum() > 0.8 * ((b.segmentation == UPPER) & ~seen_b).sum() and res.info["completed_texels_from_b"] == from_b.sum()
+    assert np.array_equal(m.texture[from_b], b.texture[from_b])
     # B's cut: A's long sleeves became B's short ones.
     from diffav.edit.length import limb_texels
 

@@ -187,6 +187,7 @@ def swap_edit(a: AvatarMaps, b: AvatarMaps, garment: str, completer) -> EditResu
     garment was and B shows something else, B's label is taken too: its skin where its sleeve
     ends, its trousers below a shorter top); the texture and segmentation networks complete the
     maps again and the displacement network predicts the clothing from the new segmentation.
+    Where the new garment's texels are unseen, B's own completed garment gives their colour.
     Texels that are neither A's garment before nor the garment after keep A's texture and labels.
     """
     g = garment_label(garment, SWAP_GARMENTS)
@@ -211,10 +212,22 @@ def swap_edit(a: AvatarMaps, b: AvatarMaps, garment: str, completer) -> EditResu
     seg = np.where(affected, seg_net, a.segmentation).astype(np.int64)
     tex_net = complete_texture(completer, ptex, vis_t)
     tex = np.where(affected[..., None], tex_net, a.texture).astype(np.float32)
+    # The garment's texels A's photo never showed: B's own completed garment where B's maps have
+    # it too (one UV space, so the same texel is the same place on the body). B's completion saw
+    # all of B's photo; the texture network, fed only B's seen garment pasted into A, paints its
+    # back in smudges (docs/edit_swap.png before this rule). The network keeps the rest: texels of
+    # the new cut that B's own maps label otherwise.
+    from_b = (seg == g) & (b.segmentation == g) & ~reg_b
+    tex = np.where(from_b[..., None], b.texture, tex).astype(np.float32)
+    # What B's cut uncovers on A (skin below a shorter sleeve, A's trousers below a shorter top):
+    # the network's texels there, shifted to the colour of A's own texels of that label.
+    uncovered = affected & (seg != g)
+    if uncovered.any():
+        tex = match_colours(tex, uncovered, a.texture, seg, ())
     disp = predict_displacement(completer, tex, seg)
-    # In the export texture, B's own full-size colours where B saw its garment.
+    # In the export texture, B's own full-size colours wherever B's garment is taken.
     t = a.export_texture.shape[0]
-    own_b = upsampled_mask(reg_b & (seg == g), t)
+    own_b = upsampled_mask((reg_b | from_b) & (seg == g), t)
     from diffav.avatar.assemble import upsample_texture
 
     inside = np.where(own_b[..., None], b.export_texture if b.export_texture.shape[0] == t else upsample_texture(b.texture, t, completer.ctx.layout),
@@ -223,6 +236,7 @@ def swap_edit(a: AvatarMaps, b: AvatarMaps, garment: str, completer) -> EditResu
     maps = a.replaced(texture=tex, segmentation=seg, displacement=disp, partial_texture=ptex, partial_segmentation=pseg * vis_t,
                       visibility=vis_t, export_texture=big, source="")
     return EditResult(maps, affected, {"edit": "swap", "garment": garment, "from": b.source, "texels_from_b": int(reg_b.sum()),
+                                       "completed_texels_from_b": int(from_b.sum()),
                                        "changed_texels": int(affected.sum())})
 
 
@@ -234,7 +248,7 @@ def match_colours(texture: np.ndarray, new: np.ndarray, before: np.ndarray, segm
     the limbs; texels in none form one more zone): that zone's kept texels, else the label's
     anywhere. Keeps the network's shading and pattern, drops its colour bias. -> (R, R, 3)."""
     out = texture.copy()
-    rest = ~np.any(np.stack(zones), 0)
+    rest = ~np.any(np.stack(zones), 0) if len(zones) else np.ones_like(new)
     for zone in (*zones, rest):
         for lab in np.unique(segmentation[new & zone]):
             sel = new & zone & (segmentation == lab)
