@@ -11,6 +11,8 @@ and its foot-index landmarks for the big toes (no small toes).
 
 from __future__ import annotations
 
+import importlib
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,23 +44,97 @@ class Detection:
 
 def mediapipe_available() -> bool:
     try:
-        import mediapipe  # noqa: F401
+        _pose_solution("MediaPipe Pose")
     except ImportError:
         return False
     return True
 
 
-def detect_person(srgb8: np.ndarray, need: str = "a person mask and keypoints") -> Detection:
+class _LazyPackage:
+    """The ``__getattr__`` of a package imported without running its ``__init__``: a submodule
+    imports on first use; any other name runs the real ``__init__`` first (once: ``complete``),
+    so the package then holds what a plain ``import`` gives it."""
+
+    def __init__(self, module, before=None):
+        self.module, self.before, self.done = module, before, False
+
+    def complete(self) -> None:
+        if not self.done:
+            self.done = True
+            if self.before is not None:
+                self.before.complete()  # the order of a plain import: mediapipe's __init__ imports the solutions
+            self.module.__spec__.loader.exec_module(self.module)
+
+    def __call__(self, name: str):
+        m = self.module
+        if not name.startswith("__") and importlib.util.find_spec(f"{m.__name__}.{name}") is not None:
+            return importlib.import_module(f"{m.__name__}.{name}")
+        if self.done:
+            raise AttributeError(f"module {m.__name__!r} has no attribute {name!r}")
+        self.complete()
+        return getattr(m, name)
+
+
+def _bare_package(name: str, before: _LazyPackage | None = None) -> _LazyPackage:
+    """Put package ``name`` into sys.modules (``__path__``, ``__spec__``) without running its
+    ``__init__``; see :class:`_LazyPackage`."""
+    spec = importlib.util.find_spec(name)
+    if spec is None:
+        raise ImportError(f"No module named {name!r}")
+    module = importlib.util.module_from_spec(spec)
+    module.__getattr__ = lazy = _LazyPackage(module, before)
+    sys.modules[name] = module
+    parent, _, child = name.rpartition(".")
+    if parent:
+        setattr(sys.modules[parent], child, module)
+    return lazy
+
+
+def _pose_solution(feature: str):
+    """``mediapipe.python.solutions.pose``.
+
+    ``import mediapipe`` runs the package's ``__init__``, which imports every solution, the tasks
+    API and, through the drawing utilities, matplotlib's pyplot: about 2 s of a 2.5 s import on
+    a loaded 2-core machine, and none of it is needed for Pose. So when mediapipe is not imported
+    yet, its top package and its solutions package go into sys.modules without their
+    ``__init__`` and only the pose solution is imported (0.5 s). The two ``__init__`` still run,
+    in their usual order, the first time anything asks those packages for a name that is not a
+    submodule: a later ``import mediapipe as mp; mp.solutions.hands`` works as usual.
+
+    Raises:
+        MissingDependencyError: mediapipe does not import; the message names the extra.
+    """
+    pip = ("photo", feature, "mediapipe==0.10.14")
+    if "mediapipe" not in sys.modules:
+        try:
+            top = _bare_package("mediapipe")
+            importlib.import_module("mediapipe.python")
+            _bare_package("mediapipe.python.solutions")
+            top.before = sys.modules["mediapipe.python.solutions"].__getattr__
+        except ImportError:
+            for name in ("mediapipe.python.solutions", "mediapipe.python", "mediapipe"):
+                sys.modules.pop(name, None)
+            require("mediapipe", *pip)  # raises, naming the extra
+            raise
+    return require("mediapipe.python.solutions.pose", *pip)
+
+
+def detect_person(srgb8: np.ndarray, need: str = "a person mask and keypoints", mask: bool = True) -> Detection:
     """Run MediaPipe Pose on an (H, W, 3) uint8 sRGB photo.
+
+    Args:
+        mask: run the segmentation head too; without it the detection's mask is all False and
+            its probability zero (the keypoints are the same bits either way, checked on
+            tests/data/ryota.png; the head is about a fifth of the detection's time).
 
     Raises:
         MissingDependencyError: mediapipe is not installed; the message names the extra.
     """
-    mp = require("mediapipe", "photo", f"finding {need} in a photo (or give --mask and --keypoints)", "mediapipe==0.10.14")
+    mp_pose = _pose_solution(f"finding {need} in a photo (or give --mask and --keypoints)")
     img = np.ascontiguousarray(srgb8[..., :3], np.uint8)
     h, w = img.shape[:2]
-    with mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1, enable_segmentation=True,
-                                min_detection_confidence=0.3) as pose:
+    with mp_pose.Pose(static_image_mode=True, model_complexity=1, enable_segmentation=mask,
+                      min_detection_confidence=0.3) as pose:
         res = pose.process(img)
     kp = np.zeros((len(MEDIAPIPE_TO_KEYPOINTS), 3), np.float32)
     prob = np.zeros((h, w), np.float32)

@@ -201,7 +201,7 @@ def gather_evidence(photo, cfg: PhotoAvatarConfig):
                 f"{photo.path}: finding {need} needs MediaPipe: pip install 'diffav[photo]' (mediapipe==0.10.14), "
                 f"or give --mask and --keypoints"
             )
-        det = detect_person(photo.srgb8, need)
+        det = detect_person(photo.srgb8, need, mask=mask is None)
         if not det.found and kp is None:
             raise InputError(f"{photo.path}: no person found (MediaPipe found no body in the photo)")
         if kp is None:
