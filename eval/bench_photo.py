@@ -166,7 +166,7 @@ def cli_run(code_root: Path, photo: Path, out: Path, refine: bool) -> dict:
     out = out.resolve()
     out.parent.mkdir(parents=True, exist_ok=True)
     code = ("import sys, diffav; root = sys.argv.pop(1); assert diffav.__file__.startswith(root), diffav.__file__; "
-            "from diffav.cli.main import main; sys.exit(main())")
+            "import diffav.cli.main as m; m.entry() if hasattr(m, 'entry') else sys.exit(m.main())")  # the console script's exit
     cmd = [sys.executable, "-c", code, str(Path(code_root).resolve()), "avatar", str(Path(photo).resolve()), "--out", str(out),
            "--no-progress"] + (["--refine"] if refine else [])
     t0 = time.perf_counter()
