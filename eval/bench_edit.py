@@ -145,7 +145,7 @@ def main() -> int:
     rows.append(("length edit: covered IoU of the rule's segmentation before the network, vs B's truth", "same",
                  f"arms {_stats(agg('rule_vs_b', 'arms'))}, legs {_stats(agg('rule_vs_b', 'legs'))}", "", ""))
     load = os.getloadavg()
-    notes = [f"Machine: {machine()}; load average {load[0]:.1f} at the end (shared with other jobs).",
+    notes = [f"Machine: {machine()}; load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f} at the end (1, 5, 15 min; 2 means both cores busy).",
              f"Generated subjects of seed {SEED} (held out), UV 128², export texture 256², avatar folders from the ground truth "
              "(completed maps = truth, partial maps = a frontal camera's texels); shipped texture/segmentation/displacement and length networks."]
     append_section(args.out, section_text("bench_edit.py", notes, rows))
