@@ -82,11 +82,16 @@ class AvatarFilm:
         return to_uint8(self.view.render(camera, seed))
 
 
-def turntable(avatar, views: int, res: int, spp: int) -> list[np.ndarray]:
-    """``views`` frames of a full turn, starting at the avatar's front, slightly from above."""
+def turntable(avatar, views: int, res: int, spp: int, film: AvatarFilm | None = None) -> list[np.ndarray]:
+    """``views`` frames of a full turn, starting at the avatar's front, slightly from above.
+
+    Args:
+        film: the avatar's :class:`AvatarFilm` at ``res`` and ``spp`` when one is built already
+            (its vertices the avatar's); None: built here.
+    """
     from diffav.render.camera import orbit_camera
 
-    film = AvatarFilm(avatar, res, spp)
+    film = film or AvatarFilm(avatar, res, spp)
     yaw0 = _yaw(avatar.pose[0])
     cams = [orbit_camera(yaw0 + 2 * math.pi * i / views, res, res, replace(film.rig, elevation=0.15), f"turntable_{i:03d}") for i in range(views)]
     return [film.frame(c, seed=i) for i, c in enumerate(cams)]
@@ -133,14 +138,20 @@ def film_frames(avatar, vertex_list: list[np.ndarray], res: int, spp: int) -> li
     return frames
 
 
-def animations(out: Path, body, avatar, cfg) -> dict[str, Path]:
-    """Write the turntable and, when asked for, the reposing and reshaping animations."""
+def animations(out: Path, body, avatar, cfg, film: AvatarFilm | None = None) -> dict[str, Path]:
+    """Write the turntable and, when asked for, the reposing and reshaping animations.
+
+    Args:
+        film: the avatar's :class:`AvatarFilm` (``cfg.turntable_res``, ``cfg.spp``) for the
+            turntable, when the caller renders more views of it (the report does); None: built here.
+    """
     from diffav.render.outputs import write_animation
 
     ext = f".{cfg.animation}"
     paths = {}
     if cfg.views > 0:
-        paths["turntable"] = write_animation(out / f"turntable{ext}", turntable(avatar, cfg.views, cfg.turntable_res, cfg.spp), fps=12)
+        frames = turntable(avatar, cfg.views, cfg.turntable_res, cfg.spp, film)
+        paths["turntable"] = write_animation(out / f"turntable{ext}", frames, fps=12)
     if cfg.repose:
         if cfg.repose == "walk":
             from diffav.anim.walkcycle import shipped_walk_cycles, walk_poses

@@ -478,15 +478,18 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
             mesh, _ = avatar_render_mesh(avatar)
         consistency = st.run("consistency", garment_consistency_of, avatar, completion, partial, completer.ctx)
         outputs = st.run("export", write_outputs, out, avatar, completion, partial, fit_record(body, photo, fit, evidence, focal))
-        from diffav.photo.animate import animations
+        from diffav.photo.animate import AvatarFilm, animations
 
-        outputs.update(st.run("animations", animations, out, body, avatar, cfg))
+        # One scene of the avatar for the turntable and the report's novel views (same size and
+        # spp): a second build cost about as much as two of its frames.
+        film = AvatarFilm(avatar, cfg.turntable_res, cfg.spp) if cfg.views > 0 and report else None
+        outputs.update(st.run("animations", animations, out, body, avatar, cfg, film))
         timings.update(st.seconds)
         from diffav.photo.report import build_report, write_report
 
         if report:
             rep = st.run("report", write_report, out, cfg, photo, evidence, fit, partial, label_source, focal, completion, completer,
-                         rerender, refined, avatar, outputs, timings, t_start, consistency)
+                         rerender, refined, avatar, outputs, timings, t_start, consistency, film)
         else:
             rep = build_report(out, cfg, photo, evidence, fit, partial, label_source, focal, completer, rerender, refined, outputs, timings,
                                consistency)

@@ -45,13 +45,16 @@ def overlay(photo_srgb8: np.ndarray, mask: np.ndarray, keypoints: np.ndarray, fi
     return img
 
 
-def novel_views(avatar, res: int, spp: int) -> list[tuple[str, np.ndarray]]:
+def novel_views(avatar, res: int, spp: int, film=None) -> list[tuple[str, np.ndarray]]:
+    """The avatar from :data:`NOVEL_YAWS` (degrees from its front), (H, W, 3) uint8 each, through
+    ``film`` (its :class:`~diffav.photo.animate.AvatarFilm` at ``res`` and ``spp``, e.g. the
+    turntable's) or a new one."""
     from dataclasses import replace
 
     from diffav.photo.animate import AvatarFilm, _yaw
     from diffav.render.camera import orbit_camera
 
-    film = AvatarFilm(avatar, res, spp)
+    film = film or AvatarFilm(avatar, res, spp)
     yaw0 = _yaw(avatar.pose[0])
     rig = replace(film.rig, elevation=0.1)
     return [(f"yaw {dy:g}", film.frame(orbit_camera(yaw0 + math.radians(dy), res, res, rig, f"novel_{dy:g}"), seed=i))
@@ -93,9 +96,10 @@ def grid(rows: list[list[tuple[np.ndarray, str]]], tile: int = 224) -> np.ndarra
     return contact_sheet([_square(i) for i, _ in tiles], columns=cols, labels=[lab for _, lab in tiles], tile=tile)
 
 
-def report_sheet(photo, evidence, fit, partial, completion, rerender, refined, avatar, palette, res: int, spp: int) -> np.ndarray:
+def report_sheet(photo, evidence, fit, partial, completion, rerender, refined, avatar, palette, res: int, spp: int,
+                 film=None) -> np.ndarray:
     rows = sheet_rows(photo, evidence, fit, partial, completion, rerender, refined, avatar, palette)
-    rows[1] += [(img, f"avatar {name}") for name, img in novel_views(avatar, res, spp)]
+    rows[1] += [(img, f"avatar {name}") for name, img in novel_views(avatar, res, spp, film)]
     return grid(rows)
 
 
@@ -140,15 +144,17 @@ def build_report(out: Path, cfg, photo, evidence, fit, partial, label_source, fo
 
 
 def write_report(out: Path, cfg, photo, evidence, fit, partial, label_source, focal: dict, completion, completer, rerender, refined,
-                 avatar, outputs, timings, t_start, consistency: dict | None = None) -> dict:
-    """Write report.png and report.json; returns the report."""
+                 avatar, outputs, timings, t_start, consistency: dict | None = None, film=None) -> dict:
+    """Write report.png and report.json; returns the report. ``film``: the avatar's
+    :class:`~diffav.photo.animate.AvatarFilm` when one is built already (the turntable's)."""
     from diffav.io.atomic import json_safe, write_json
     from diffav.io.images import write_png
 
     report = build_report(out, cfg, photo, evidence, fit, partial, label_source, focal, completer, rerender, refined, outputs, timings,
                           consistency)
     t0 = time.perf_counter()
-    sheet = report_sheet(photo, evidence, fit, partial, completion, rerender, refined, avatar, completer.ctx.palette, cfg.turntable_res, cfg.spp)
+    sheet = report_sheet(photo, evidence, fit, partial, completion, rerender, refined, avatar, completer.ctx.palette, cfg.turntable_res, cfg.spp,
+                         film)
     write_png(out / "report.png", sheet)
     report["timings_s"]["report_png"] = round(time.perf_counter() - t0, 3)
     report["outputs"].update({"report_png": "report.png", "report_json": "report.json"})

@@ -4,6 +4,7 @@ turntable animations. Everything is written atomically (temporary file, then ren
 from __future__ import annotations
 
 import functools
+import os
 from pathlib import Path
 
 import numpy as np
@@ -234,14 +235,30 @@ def write_animation(path: Path, frames: list[np.ndarray], fps: int = 12, gif_max
         return path
     if suffix != ".gif":
         raise ValueError(f"write_animation: unknown animation format '{path.suffix}' (use .gif or .mp4)")
-    import imageio.v3 as iio
+    from concurrent.futures import ThreadPoolExecutor
 
-    h, w = frames[0].shape[:2]
-    if max(h, w) > gif_max_size:
+    # Palettising is most of a GIF's cost and Pillow's quantiser releases the GIL: the frames are
+    # scaled and palettised on every core, then written by Pillow's own GIF writer, which keeps
+    # frames that already have a palette as they are (the file is the same bytes as when Pillow
+    # palettises them itself, as imageio's writer had it do).
+    with ThreadPoolExecutor(max_workers=min(len(frames), os.cpu_count() or 1), thread_name_prefix="diffav-gif") as pool:
+        images = list(pool.map(functools.partial(gif_frame, max_size=gif_max_size), frames))
+    extra = {"save_all": True, "append_images": images[1:]} if len(images) > 1 else {}
+    with atomic_path(path) as tmp:
+        images[0].save(tmp, format="GIF", duration=max(10, int(round(1000 / fps))), loop=0, **extra)
+    return path
+
+
+def gif_frame(frame: np.ndarray, max_size: int = 384):
+    """(H, W, 3) uint8 -> the palettised PIL image a GIF frame holds: scaled down (area
+    averaging) to at most ``max_size`` pixels on its long side, then Pillow's adaptive
+    (median-cut) palette, exactly what Pillow's GIF writer would do to an RGB frame."""
+    from PIL import Image
+
+    h, w = frame.shape[:2]
+    if max(h, w) > max_size:
         import cv2
 
-        size = (max(1, round(w * gif_max_size / max(h, w))), max(1, round(h * gif_max_size / max(h, w))))
-        frames = [cv2.resize(f, size, interpolation=cv2.INTER_AREA) for f in frames]
-    with atomic_path(path) as tmp:
-        iio.imwrite(tmp, np.stack(frames), extension=".gif", duration=max(10, int(round(1000 / fps))), loop=0)
-    return path
+        size = (max(1, round(w * max_size / max(h, w))), max(1, round(h * max_size / max(h, w))))
+        frame = cv2.resize(frame, size, interpolation=cv2.INTER_AREA)
+    return Image.fromarray(frame).convert("P", palette=Image.Palette.ADAPTIVE)
