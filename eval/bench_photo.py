@@ -151,7 +151,7 @@ def detector_errors(sp) -> dict:
 
 
 SPEED_STAGES = ("load", "detect", "fit", "labels", "partial maps", "completion", "assemble", "photo texture", "re-render", "refine",
-                "consistency", "export", "animations")
+                "consistency", "export", "animations", "report_png")
 
 
 def cli_run(code_root: Path, photo: Path, out: Path, refine: bool) -> dict:

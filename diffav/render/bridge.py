@@ -170,7 +170,22 @@ class DiffRenderer:
         threads), then traverses it, and only the traversal scatters gradients into the vertices
         and texels with float atomics, whose order across threads changes the last bits. So
         ``render_ad`` keeps every thread and the traversal after it gets one; the thread count
-        is back when ``render_backward`` returns (or raises)."""
+        is back when ``render_backward`` returns (or raises).
+
+        Why the traversal is not spread over the threads in a fixed order instead (issue 15
+        asked for a deterministic backward within 1.2x of the free one): Dr.Jit 1.5 compiles
+        the reverse of Mitsuba's vertex and texel gathers as scatter-adds, and its only
+        multi-threaded modes for them are float atomics (``ReduceMode.Direct``/``Local``) and
+        ``ReduceMode.Expand`` (the default here: one copy of the gradient per thread, summed at
+        the end). Expand sums the copies in a fixed order, but nanothread hands the kernel's
+        blocks to whichever thread is free, so what each copy holds, and so the last bits,
+        changes from run to run (the rgb determinism test fails with ``deterministic=False``).
+        ``NoConflicts``/``Permute`` need indices that never repeat, which gradients of shared
+        vertices are not. A fixed-order reduction would have to keep every lane's contribution
+        and reduce them by index inside Mitsuba's C++ derivative of the mesh lookups, which
+        diffav cannot reach. Measured in CPU time (2 cores, loaded; 256² 2 spp rgb), the
+        traversal is about half of the backward (0.63 of 1.34 s, render_ad 0.71 s), which puts
+        the deterministic step at about 1.3x the free one on two idle cores."""
         dr = self._dr
         render_backward = integrator.render_backward
         render_ad = getattr(integrator, "render_ad", None)  # projective integrators only

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from diffav.io.atomic import atomic_path, write_json
-from diffav.io.images import linear_to_srgb8, to_uint8, write_exr, write_png
+from diffav.io.images import linear_to_srgb8, to_half, to_uint8, write_exr, write_png
 from diffav.render.camera import Camera
 from diffav.render.passes import RGBPass, SurfacePasses
 
@@ -37,7 +37,7 @@ def exr_channels(rgb: RGBPass | None, surf: SurfacePasses | None, passes: tuple[
     ch: dict[str, np.ndarray] = {}
     out = _exr_channels(rgb, surf, passes)
     for name, c in out.items():
-        ch[name] = np.ascontiguousarray(c, np.float32 if name in ("uv.U", "uv.V", "Z") else np.float16)
+        ch[name] = np.ascontiguousarray(c, np.float32) if name in ("uv.U", "uv.V", "Z") else to_half(c)
     return ch
 
 
