@@ -191,3 +191,110 @@ def test_sleeves_the_parser_called_skin_are_taken_back_by_colour(ctx):
     assert (fixed[_part(ctx, "hand_l")] == _label("skin")).all()
     bare = np.where(forearm[..., None], skin_c, tex).astype(np.float32)
     assert (relabel_limb_skin(parsed, bare, seen, ctx)[forearm] == _label("skin")).all()
+
+
+def _torso_front_patch(ctx, half_width=0.06, low=0.15, high=0.35):
+    """Seen torso texels of a square patch on the chest (rest pose, metres)."""
+    from diffav.completion.prior import body_texel_positions
+
+    pos = body_texel_positions(R)
+    x, y = pos[..., 0], pos[..., 1]
+    torso = _part(ctx, "torso") & _front(ctx)
+    ys = y[torso]
+    lo, hi = np.percentile(ys, [100 * low + 40, 100 * high + 40])
+    return torso & (np.abs(x) < half_width) & (y > lo) & (y < hi)
+
+
+def test_a_chest_print_is_not_mirrored_onto_the_back(ctx):
+    """A grey shirt with a red print on the chest: the back gets the shirt's grey, not the print
+    (the plain prior copies it through the front/back mirror); a red band across the whole shirt,
+    front and sleeves, is a pattern and still reaches the back."""
+    from diffav.completion.guided import guided_texture
+    from diffav.completion.prior import structural_prior
+
+    seen = _front(ctx)
+    seg = np.where(ctx.layout, _label("upper"), 0)
+    grey, red = np.array([0.5, 0.5, 0.5], np.float32), np.array([0.8, 0.1, 0.1], np.float32)
+    patch = _torso_front_patch(ctx)
+    assert patch.sum() >= 6
+    partial = np.where(seen[..., None], np.where(patch[..., None], red, grey), 0).astype(np.float32)
+    net = np.full((R, R, 3), 0.5, np.float32)
+    unseen = ctx.layout & ~seen
+    plain = structural_prior(partial, seen, seg, ctx.mirror, ctx.layout)
+    reddish = lambda t: unseen & (t[..., 0] - t[..., 1] > 0.3)
+    assert reddish(plain).sum() >= 3  # the fault: the print reaches the back
+    details = {}
+    out = guided_texture(net, partial, seen, seg, ctx, details=details)
+    assert reddish(out).sum() == 0, details
+    np.testing.assert_array_equal(out[seen], partial[seen])
+    # a band across the shirt (torso and arms) is not a print: it is copied as before
+    from diffav.completion.prior import body_texel_positions
+
+    y = body_texel_positions(R)[..., 1]
+    band = ctx.layout & (seg == _label("upper")) & (np.abs(y - np.median(y[_part(ctx, "torso")])) < 0.03)
+    band |= (_part(ctx, "upper_arm_l") | _part(ctx, "upper_arm_r")) & (np.arange(R)[:, None] % 6 < 3)
+    striped = np.where(seen[..., None], np.where(band[..., None], red, grey), 0).astype(np.float32)
+    out = guided_texture(net, striped, seen, seg, ctx)
+    assert reddish(out).sum() >= 0.5 * reddish(structural_prior(striped, seen, seg, ctx.mirror, ctx.layout)).sum() > 0
+
+
+def test_skin_the_parser_put_on_a_hoodie_does_not_colour_the_skin(ctx):
+    """The parser labels grey hoodie texels on the torso and the hands skin (ryota.png's collar and
+    cuffs): they become upper, and the unseen skin takes the face's skin colour, not grey."""
+    from skimage.color import rgb2lab
+
+    from diffav.completion.guided import guided_completion
+
+    seen = _front(ctx)
+    truth = np.where(ctx.layout, _label("upper"), 0)
+    for p in ("hand_l", "hand_r"):
+        truth[_part(ctx, p)] = _label("skin")
+    truth[_part(ctx, "head")] = _label("skin")
+    skin_c, grey = np.array([0.8, 0.6, 0.5], np.float32), np.array([0.6, 0.6, 0.6], np.float32)
+    tex = np.where((truth == _label("skin"))[..., None], skin_c, grey).astype(np.float32)
+    parsed = np.where(seen, truth, 0)
+    collar = _torso_front_patch(ctx, half_width=0.1, low=0.45, high=0.6)
+    parsed[collar] = _label("skin")
+    cuffs = (_part(ctx, "hand_l") | _part(ctx, "hand_r")) & seen & (np.arange(R)[None, :] % 2 == 0)
+    parsed[cuffs] = _label("skin")
+    tex[cuffs] = grey
+    partial = np.where(seen[..., None], tex, 0).astype(np.float32)
+    t, seg, _ = guided_completion(np.full((R, R, 3), 0.6, np.float32), truth, partial, parsed, seen, ctx)
+    assert (seg[collar] == _label("upper")).all()
+    unseen_skin = ctx.layout & ~seen & (seg == _label("skin"))
+    lab = rgb2lab(t[unseen_skin].astype(np.float64))
+    ref = rgb2lab(skin_c[None].astype(np.float64))[0]
+    chroma_ok = np.linalg.norm(lab[:, 1:] - ref[1:], axis=1) < 8
+    assert chroma_ok.mean() > 0.95, chroma_ok.mean()
+
+
+def test_a_head_without_seen_hair_takes_the_top_of_the_heads_colour(ctx):
+    """Blond hair the parser labelled skin: the photo sees no hair label at all. The back of the
+    head is hair, coloured like the top of the head the photo saw, not like the face."""
+    from skimage.color import deltaE_cie76, rgb2lab
+
+    from diffav.completion.guided import guided_completion
+    from diffav.completion.prior import body_texel_positions
+
+    seen = _front(ctx)
+    head = _part(ctx, "head")
+    y = body_texel_positions(R)[..., 1]
+    top = head & (y > np.percentile(y[head], 80))
+    truth = np.where(ctx.layout, _label("upper"), 0)
+    truth[head] = _label("face")
+    truth[top | (head & ~seen)] = _label("hair")
+    blond, face_c = np.array([0.85, 0.7, 0.4], np.float32), np.array([0.7, 0.45, 0.4], np.float32)
+    tex = np.where(top[..., None], blond, np.where(head[..., None], face_c, 0.3)).astype(np.float32)
+    parsed = np.where(seen, truth, 0)
+    parsed[seen & top] = _label("skin")  # the parser's error
+    assert (seen & top).sum() >= 3
+    net_lab = truth.copy()
+    net_lab[head & ~seen] = _label("face")
+    t, seg, _ = guided_completion(np.full((R, R, 3), 0.5, np.float32), net_lab, np.where(seen[..., None], tex, 0), parsed, seen, ctx)
+    back = head & ~seen & (body_texel_positions(R)[..., 2] < np.median(body_texel_positions(R)[..., 2][head]))
+    assert (seg[back] == _label("hair")).mean() > 0.9
+    # against the colours the output shows on the top of the head and the face (both carry the gain)
+    lab = rgb2lab(t.astype(np.float64))
+    de_top = deltaE_cie76(lab[back], np.median(lab[seen & top], 0))
+    de_face = deltaE_cie76(lab[back], np.median(lab[seen & head & ~top], 0))
+    assert np.median(de_top) < 3 and np.median(de_face) > 10, (np.median(de_top), np.median(de_face))

@@ -55,6 +55,18 @@ def test_a_mirror_of_another_label_or_too_far_is_not_used():
     assert (mirror_sources(seen & layout, seg, far, max_distance=0.04) == -1).all()
 
 
+def test_a_seen_texel_left_out_of_the_sources_keeps_its_colour_and_spreads_nowhere():
+    tex, seen, seg, layout, maps = toy()
+    sources = seen.copy()
+    sources[0, 0] = False  # (7, 0)'s mirror: a chest print, say
+    out = structural_prior(tex, seen, seg, maps, layout, max_nearest=1.0, sources=sources)
+    np.testing.assert_array_equal(out[0, 0], tex[0, 0])  # seen: kept
+    np.testing.assert_array_equal(out[7, 0], tex[3, 0])  # not its mirror: the nearest source
+    np.testing.assert_array_equal(out[7, 1], tex[0, 1])  # the others as before
+    with pytest.raises(ValueError, match="sources"):
+        structural_prior(tex, seen, seg, maps, layout, sources=sources[:4])
+
+
 def test_nearest_seen_texel_of_the_same_label_then_its_median():
     tex, seen, seg, layout, _ = toy()
     no_mirror = toy(mirror_rows=False)[4]

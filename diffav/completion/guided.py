@@ -9,9 +9,10 @@ colour), so that the worst case is the prior (:mod:`diffav.completion.prior`), n
 
 Segmentation (:func:`guided_labels`), on top of the network's:
 
-0. the parser's sleeves and trouser legs labelled skin are taken back by colour: a seen limb texel
-   labelled skin nearer in colour to the seen top (trousers) than to the skin of the hands and
-   head (feet and head) becomes top (trousers) (:func:`relabel_limb_skin`);
+0. the parser's skin on garments is taken back by colour: a seen texel labelled skin on a part
+   a garment covers (torso, arms, hands for the top; torso, legs, feet for the trousers) nearer in
+   colour to that garment's seen median than to the skin the photo shows on the head becomes the
+   garment (:func:`relabel_limb_skin`: a sleeve, a hood's collar, a cuff over the hand);
 1. seen texels keep the photo's (so corrected) labels;
 2. limbs: an unseen texel of an arm or a leg takes the label of its seen 3D mirror (front/back,
    then left/right, then both; :mod:`diffav.uv.mirror`) on the same segment (forearm, upper arm,
@@ -23,7 +24,8 @@ Segmentation (:func:`guided_labels`), on top of the network's:
 4. no shoes on the arms: an unseen arm or hand texel labelled shoes takes the part's commonest
    other label;
 5. the back of the head is hair: an unseen head texel labelled face behind the middle of the head
-   (in the rest pose) becomes hair when the photo saw hair, else skin.
+   (in the rest pose) becomes hair (coloured from the top of the head when the photo saw no hair,
+   :func:`hair_from_top_of_head`).
 
 Exposure (:func:`label_gains`): the photo's colours are first multiplied, in linear RGB, by a grey
 gain per garment label that takes the label's seen texels to the brightness the network gives its
@@ -58,6 +60,14 @@ texels U (in CIELAB, against the photo's seen texels S of L):
 - a label the photo saw fewer than ``min_seen`` texels of keeps the network's colours (nothing to
   match them to).
 
+What the prior may copy (:func:`copy_sources`): not a front-only chest print (or the shirt an
+open jacket shows), not the texels within :attr:`GuideConfig.edge_texels` of the seen region's
+edge (grazing views, darkened by the falloff of the light and blended with the backdrop: copied to
+the whole back they made it darker than the front), not skin, face or hair texels far in colour
+from their label's median (a cuff, a strand of hair on the forehead). Measured on the tuning
+seed 30 and on ryota.png (worst-label consistency ΔE, spread); see /work/notes/final-11-worst.md
+and BENCHMARKS.md for the held-out seed 31.
+
 Seen texels keep the photo's colours exactly.
 """
 
@@ -88,6 +98,14 @@ class GuideConfig:
         wrist and the ankle themselves are left out, where a fit a few pixels off sees the hand or
         the shoe.
     limb_mirror: rule 2 on (off: the network's limb labels).
+    print_delta_e, print_width, print_repeat, print_max_share: what counts as a chest print, see
+        :func:`copy_sources`; print_max_share < 0 turns the test off.
+    outlier_delta_e: skin, face and hair texels this far from their label's median are not copied.
+    edge_texels: seen texels this close (texels) to the unseen are not copied; 0 copies them.
+    pooled_gains: label pairs that share one exposure gain (skin and face: one material; alone,
+        the face's gain fell to the limit 0.5 on ryota.png, the skin's stayed at 0.9).
+    top_of_head: percent of the head's height whose seen texels colour the hair when the photo
+        saw none (:func:`hair_from_top_of_head`).
     exposure: "label-unseen" (a grey gain per garment label that takes the photo's seen texels of
         the label to the network's level on its unseen texels, :func:`label_gains`), "label" (to
         the network's level on the same, seen texels), "grey" (one gain for
@@ -105,6 +123,14 @@ class GuideConfig:
     test_band: tuple[float, float] = (20.0, 60.0)
     limb_mirror: bool = True
     exposure: str = "label-unseen"
+    print_delta_e: float = 15.0
+    print_width: float = 0.85
+    print_repeat: float = 0.2
+    print_max_share: float = 0.35
+    outlier_delta_e: float = 15.0
+    top_of_head: float = 20.0
+    edge_texels: float = 2.0
+    pooled_gains: tuple = (("skin", "face"),)
 
 
 # The exposure gain is held to this range (a photo 3x under- or 2x over-exposed at most).
@@ -132,12 +158,22 @@ def _mirror_any(seen_labelled: np.ndarray, mirror, max_distance: float, reflecti
     return src
 
 
+# Where the parser's "skin" may really be a garment: the parts each garment covers.
+GARMENT_PARTS = {"upper": ("torso", "upper_arm", "lower_arm", "hand"), "lower": ("torso", "upper_leg", "lower_leg", "foot")}
+
+
 def relabel_limb_skin(partial_labels, partial_texture, seen, ctx: UVContext, min_seen: int = 20) -> np.ndarray:
-    """The photo's labels with the parser's commonest error on limbs undone: a seen arm (leg)
-    texel labelled skin whose colour (CIELAB) is nearer the seen ``upper`` (``lower``) garment's
-    median than the median of the skin the photo shows on the hands and head (feet and head)
-    becomes that garment. A sleeve in a colour far from skin stays a sleeve, however the parser
-    labelled it; a bare arm keeps its skin. (R, R) labels, (R, R, 3) sRGB, (R, R) seen -> (R, R) int64."""
+    """The photo's labels with the parser's commonest errors undone: a seen texel labelled skin on
+    a part a garment covers (:data:`GARMENT_PARTS`: the torso, arms and hands for ``upper``; the
+    torso, legs and feet for ``lower``) whose colour (CIELAB) is nearer that garment's seen median
+    than the median of the skin the photo shows on the head (the face: the parser's surest skin;
+    with too little of it, on the head, hands and feet) becomes that garment. A sleeve (a hood's
+    collar, a cuff over the hand) in a colour far from skin stays the garment however the parser
+    labelled it; bare skin keeps its label. (R, R) labels, (R, R, 3) sRGB, (R, R) seen -> (R, R) int64.
+
+    On ryota.png the parser calls 132 grey hoodie texels of the torso (the hood's collar) and 60 of
+    the hands (cuffs) skin: left so, they made the seen skin's median grey and every score of the
+    skin meaningless."""
     from skimage.color import rgb2lab
 
     from diffav.body.base import PART_NAMES
@@ -146,18 +182,28 @@ def relabel_limb_skin(partial_labels, partial_texture, seen, ctx: UVContext, min
     have = np.asarray(seen, bool) & ctx.layout & (lab > 0)
     colours = rgb2lab(np.clip(np.asarray(partial_texture, np.float64), 0, 1))
     skin, face = GARMENT_LABELS.index("skin"), GARMENT_LABELS.index("face")
-    pid = {n: PART_NAMES.index(n) for n in PART_NAMES}
-    for garment, limbs, ends in (("upper", ("upper_arm", "lower_arm"), ("hand", "head")), ("lower", ("upper_leg", "lower_leg"), ("foot", "head"))):
+
+    def parts_of(kinds):
+        return np.isin(ctx.parts, [PART_NAMES.index(n) for k in kinds for n in ((k,) if k in PART_NAMES else (f"{k}_l", f"{k}_r"))])
+
+    skinlike = have & np.isin(lab, (skin, face))
+    ref_s = skinlike & parts_of(("head",))
+    if ref_s.sum() < min_seen:
+        ref_s = skinlike & parts_of(("head", "hand", "foot"))
+    if ref_s.sum() < min_seen:
+        return lab
+    d_skin = np.linalg.norm(colours - np.median(colours[ref_s], 0), axis=-1)
+    best, target = d_skin.copy(), np.zeros_like(lab)
+    for garment, kinds in GARMENT_PARTS.items():
         g = GARMENT_LABELS.index(garment)
         ref_g = have & (lab == g)
-        ends_m = np.isin(ctx.parts, [pid[f"{e}_{s}"] if e != "head" else pid["head"] for e in ends for s in ("l", "r")])
-        ref_s = have & np.isin(lab, (skin, face)) & ends_m
-        if ref_g.sum() < min_seen or ref_s.sum() < min_seen:
+        if ref_g.sum() < min_seen:
             continue
-        mg, ms = np.median(colours[ref_g], 0), np.median(colours[ref_s], 0)
-        on = have & (lab == skin) & np.isin(ctx.parts, [pid[f"{n}_{s}"] for n in limbs for s in ("l", "r")])
-        nearer = np.linalg.norm(colours - mg, axis=-1) < np.linalg.norm(colours - ms, axis=-1)
-        lab[on & nearer] = g
+        d = np.where(parts_of(kinds), np.linalg.norm(colours - np.median(colours[ref_g], 0), axis=-1), np.inf)
+        nearer = d < best
+        best[nearer], target[nearer] = d[nearer], g
+    on = have & (lab == skin) & (target > 0)
+    lab[on] = target[on]
     return lab
 
 
@@ -233,9 +279,120 @@ def guided_labels(network_labels, partial_labels, seen, ctx: UVContext, cfg: Gui
     head = layout & (parts == pid["head"])
     if head.any():
         back = head & unseen & (lab == face) & (pos[..., 2] < np.median(pos[head][:, 2]))
-        lab[back] = hair if (have & (plab == hair)).sum() >= cfg.min_seen else skin
+        lab[back] = hair  # its colour, when the photo saw no hair, from the top of the head (hair_from_top_of_head)
     lab[layout & (lab == 0)] = skin
     return lab
+
+
+def copy_sources(partial_lab, seen, labels, ctx: UVContext, cfg: GuideConfig, positions=None,
+                 details: dict | None = None) -> np.ndarray:
+    """(R, R) bool: the seen texels the structural prior may copy to unseen ones (the rest keep
+    their colours but spread nowhere).
+
+    - **Prints** (``upper``): a front-only chest print mirrored onto the back is the commonest
+      fault of copying (generated subjects carry one 30 % of the time, real T-shirts often). A
+      print is a connected UV patch of seen ``upper`` texels more than
+      :attr:`GuideConfig.print_delta_e` from the garment's median (lightness at half weight), at
+      least 90 % on the torso, narrower than :attr:`GuideConfig.print_width` of the seen torso's
+      width (a band across the garment is wider), whose colour the rest of the garment (beyond
+      two texels of it) shows on at most :attr:`GuideConfig.print_repeat` times its size (a
+      stripe's colour recurs in the other stripes, a check's in the other checks; a print's, or
+      the shirt an open jacket shows, nowhere else). All prints together may cover at most
+      :attr:`GuideConfig.print_max_share` of the garment's seen texels; they are left out, grown by
+      one texel (the print's soft edge).
+    - **The seen region's edge**: texels within :attr:`GuideConfig.edge_texels` of an unseen
+      layout texel, for each label that keeps ``min_seen`` texels without them.
+    - **Skin, face, hair**: seen texels more than :attr:`GuideConfig.outlier_delta_e` from their
+      label's median (lightness at half weight: a shadow keeps the skin's hue), so that the back
+      of the neck and the hands take the skin's colour and the back of the head the hair's.
+
+    partial_lab (R, R, 3) CIELAB of the photo's colours; seen (R, R) bool; labels (R, R) int;
+    positions (R, R, 3) rest-pose texel points (None: the default body's)."""
+    from scipy import ndimage
+
+    from diffav.body.base import PART_NAMES
+
+    seen = np.asarray(seen, bool) & ctx.layout
+    seg = np.asarray(labels)
+    keep = seen.copy()
+    # CIELAB distances with lightness at half weight: the photo's light and shade change it
+    # across a plain garment and over skin
+    w = np.array([0.5, 1.0, 1.0])
+    if cfg.edge_texels > 0:
+        rim = seen & (ndimage.distance_transform_edt(~(ctx.layout & ~seen)) <= cfg.edge_texels)
+        for label in np.unique(seg[rim]):
+            mine = seen & (seg == label)
+            if (mine & ~rim).sum() >= cfg.min_seen:
+                keep &= ~(rim & mine)
+    up = seen & (seg == GARMENT_LABELS.index("upper"))
+    torso = up & (ctx.parts == PART_NAMES.index("torso"))
+    if up.sum() >= cfg.min_seen and torso.sum() >= cfg.min_seen:
+        if positions is None:
+            from diffav.completion.prior import body_texel_positions
+
+            positions = body_texel_positions(ctx.resolution)
+        x = positions[..., 0]
+        width = float(np.subtract(*np.percentile(x[torso], [98, 2])))
+        far = up & (np.linalg.norm((partial_lab - np.median(partial_lab[up], 0)) * w, axis=-1) > cfg.print_delta_e)
+        comp, n = ndimage.label(far, structure=np.ones((3, 3)))
+        prints, checked = [], 0
+        for k in range(1, n + 1):
+            m = comp == k
+            if m.sum() < 3:
+                continue  # single texels: noise, the fabric's grain
+            checked += 1
+            if (ctx.parts[m] == PART_NAMES.index("torso")).mean() < 0.9 or np.ptp(x[m]) > cfg.print_width * width:
+                continue  # a band across the garment, a sleeve's colour
+            # its colour anywhere else on the garment (another stripe, a check) makes it a pattern
+            elsewhere = up & ~ndimage.binary_dilation(m, structure=np.ones((3, 3)), iterations=2)
+            like = np.linalg.norm((partial_lab[elsewhere] - np.median(partial_lab[m], 0)) * w, axis=-1) < cfg.print_delta_e / 2
+            if like.sum() <= cfg.print_repeat * m.sum():
+                prints.append(m)
+        share = sum(int(m.sum()) for m in prints) / up.sum()
+        if prints and share <= cfg.print_max_share:
+            keep &= ~(ndimage.binary_dilation(np.any(prints, axis=0), structure=np.ones((3, 3))) & up)
+        if details is not None:
+            details["print"] = {"parts": checked, "prints": len(prints), "share": share, "left_out": int((up & ~keep).sum())}
+    for name in ("skin", "face", "hair"):
+        sk = seen & (seg == GARMENT_LABELS.index(name))
+        if sk.sum() < cfg.min_seen:
+            continue
+        # lightness at half weight again: a shadow darkens skin and keeps its hue; a grey cuff,
+        # dark hair on the forehead or the backdrop at the silhouette's edge have another
+        off = sk & (np.linalg.norm((partial_lab - np.median(partial_lab[sk], 0)) * w, axis=-1) > cfg.outlier_delta_e)
+        if (sk & keep & ~off).sum() >= cfg.min_seen:  # never leave a label without sources
+            keep &= ~off
+        if details is not None:
+            details[f"{name}_outliers"] = int(off.sum())
+    return keep
+
+
+def hair_from_top_of_head(labels, seen, sources, ctx: UVContext, cfg: GuideConfig, positions=None) -> np.ndarray:
+    """(R, R) labels for the structural prior: when the photo gave the hair label too few texels
+    to copy (a blond or grey head the parser called skin or face, a buzz cut, a bald head) while
+    the completion has hair to fill, the seen texels of the top of the head (the highest
+    :attr:`GuideConfig.top_of_head` percent of the head, rest pose) count as hair, whatever their
+    label: the back of the head then takes the colour the photo shows on top of it (skin on a
+    bald head), never the face's. Otherwise the labels as given."""
+    from diffav.body.base import PART_NAMES
+
+    hair = GARMENT_LABELS.index("hair")
+    seg = np.asarray(labels)
+    seen = np.asarray(seen, bool) & ctx.layout
+    if (np.asarray(sources, bool) & (seg == hair)).sum() >= cfg.min_seen or not (ctx.layout & ~seen & (seg == hair)).any():
+        return seg
+    if positions is None:
+        from diffav.completion.prior import body_texel_positions
+
+        positions = body_texel_positions(ctx.resolution)
+    head = ctx.layout & (ctx.parts == PART_NAMES.index("head"))
+    y = positions[..., 1]
+    top = seen & head & (y >= np.percentile(y[head], 100.0 - cfg.top_of_head))
+    if top.sum() < 3:
+        return seg
+    out = seg.copy()
+    out[top] = hair
+    return out
 
 
 def _ramp(x: float, keep: float, drop: float) -> float:
@@ -270,13 +427,17 @@ def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContex
     part = np.clip(np.asarray(partial_texture, np.float32), 0, 1)
     seen = np.asarray(seen, bool) & ctx.layout
     seg = np.asarray(labels).astype(np.int64)
-    prior = structural_prior(part, seen, seg, ctx.mirror, ctx.layout)
-    L_net, L_part, L_prior = (rgb2lab(x.astype(np.float64)) for x in (net, part, prior))
+    L_part = rgb2lab(part.astype(np.float64))
+    sources = copy_sources(L_part, seen, seg, ctx, cfg, details=details)
+    prior_seg = hair_from_top_of_head(seg, seen, sources, ctx, cfg)
+    sources = sources | (prior_seg != seg)
+    prior = structural_prior(part, seen, prior_seg, ctx.mirror, ctx.layout, sources=sources)
+    L_net, L_prior = (rgb2lab(x.astype(np.float64)) for x in (net, prior))
     out = L_prior.copy()
     out[~ctx.layout] = L_net[~ctx.layout]
     unseen = ctx.layout & ~seen
     for label in np.unique(seg[unseen]):
-        u, s = unseen & (seg == label), seen & (seg == label)
+        u, s = unseen & (seg == label), seen & (prior_seg == label)
         if s.sum() < cfg.min_seen:
             out[u] = L_net[u]
             continue
@@ -323,19 +484,22 @@ def exposure_gain(network_texture, partial_texture, seen, layout, limits: tuple[
 
 
 def label_gains(network_texture, partial_texture, seen, labels, layout, num_labels: int, min_seen: int = 20,
-                limits: tuple[float, float] = GAIN_LIMITS, target: str = "seen") -> np.ndarray:
+                limits: tuple[float, float] = GAIN_LIMITS, target: str = "seen", pooled: tuple = ()) -> np.ndarray:
     """(L, 3) float32 grey linear-RGB gain per garment label with at least ``min_seen`` seen texels,
     the whole photo's :func:`exposure_gain` (``grey``) for the others. ``target`` "seen": the gain
     that takes the label's seen texels to the network's output on them (:func:`exposure_gain`);
     "unseen": the ratio of the median linear brightness of the network's output on the label's
     unseen texels to that of the photo on its seen ones (where the network invents, it is furthest
-    from the photo's light). labels (R, R) int; the rest as :func:`exposure_gain`."""
+    from the photo's light). ``pooled``: pairs of label names (a, b) that share a's gain, computed
+    over both (skin and face are one material). labels (R, R) int; the rest as :func:`exposure_gain`."""
     from diffav.io.images import srgb_to_linear
 
     seen = np.asarray(seen, bool) & np.asarray(layout, bool)
     lab = np.asarray(labels)
     table = np.tile(exposure_gain(network_texture, partial_texture, seen, layout, limits, grey=True), (num_labels, 1))
     unseen = np.asarray(layout, bool) & ~seen
+    for a, b in pooled:  # one material under two labels: one gain (the union's)
+        lab = np.where(lab == GARMENT_LABELS.index(b), GARMENT_LABELS.index(a), lab)
     for k in range(1, num_labels):
         if (seen & (lab == k)).sum() < min_seen:
             continue
@@ -346,6 +510,8 @@ def label_gains(network_texture, partial_texture, seen, labels, layout, num_labe
             table[k] = np.clip(np.median(net) / max(np.median(pho), 1e-3), *limits)
         else:
             table[k] = exposure_gain(network_texture, partial_texture, seen & (lab == k), layout, limits, grey=True)
+    for a, b in pooled:
+        table[GARMENT_LABELS.index(b)] = table[GARMENT_LABELS.index(a)]
     return table
 
 
@@ -368,7 +534,7 @@ def guided_completion(network_texture, network_labels, partial_texture, partial_
     n = ctx.num_labels
     if cfg.exposure in ("label", "label-unseen"):
         table = label_gains(network_texture, partial_texture, seen, seg, ctx.layout, n, cfg.min_seen,
-                            target="unseen" if cfg.exposure == "label-unseen" else "seen")
+                            target="unseen" if cfg.exposure == "label-unseen" else "seen", pooled=cfg.pooled_gains)
     elif cfg.exposure == "none":
         table = np.ones((n, 3), np.float32)
     else:

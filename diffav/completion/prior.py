@@ -106,6 +106,7 @@ def structural_prior(
     positions=None,
     max_mirror_distance: float = 0.04,
     max_nearest: float | None = None,
+    sources=None,
 ) -> np.ndarray:
     """Complete a partial texture from its own seen texels (see the module docstring).
 
@@ -123,6 +124,9 @@ def structural_prior(
         max_mirror_distance: metres, see :func:`mirror_sources`.
         max_nearest: farthest nearest-texel copy: metres with ``positions``, else a fraction of
             the map side; None for :data:`MAX_NEAREST_M` / :data:`MAX_NEAREST_UV`.
+        sources: optional (H, W) bool, the seen texels that may be copied (None: all seen layout
+            texels). A seen texel left out keeps its colour but is neither mirrored, nor copied as
+            the nearest, nor counted in its label's median: a chest print must not reach the back.
 
     Returns:
         (H, W, 3) float32: seen layout texels unchanged, every unseen layout texel filled,
@@ -131,6 +135,10 @@ def structural_prior(
     tex, seen, seg, layout = _check(partial_texture, seen, segmentation, layout, mirror)
     h, w = seg.shape
     src_ok = seen & layout
+    if sources is not None:
+        if np.shape(sources) != (h, w):
+            raise ValueError(f"sources must be {(h, w)}, got {np.shape(sources)}")
+        src_ok &= np.asarray(sources, bool)
     out = tex.copy()
     flat_tex, flat_out = tex.reshape(-1, 3), out.reshape(-1, 3)
     todo = (layout & ~seen).reshape(-1)
