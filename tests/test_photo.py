@@ -215,11 +215,11 @@ def test_fit_recovers_synthetic_body_and_camera(synth, fitted, body):
 
 def test_closed_form_body_terms_match_the_full_forward(body):
     """The fit's keypoint model and the surface phase's offset directions
-    (:mod:`diffav.photo.skinning`) give what ``AnnyBody.forward`` gives, to float rounding, with
+    (:mod:`diffav.fit.skinning`) give what ``AnnyBody.forward`` gives, to float rounding, with
     the gradients the fit follows (a random pose and body: a wrong bone, weight or frame would be
     off by centimetres)."""
-    from diffav.photo.prior import PoseSpace
-    from diffav.photo.skinning import KeypointModel, offset_directions
+    from diffav.fit.skinning import KeypointModel, offset_directions
+    from diffav.photo.prior import PhotoSpace
 
     g = torch.Generator().manual_seed(4)
     pose = (torch.randn(1, body.num_joints, 3, generator=g) * 0.3).requires_grad_(True)
@@ -232,7 +232,7 @@ def test_closed_form_body_terms_match_the_full_forward(body):
     gp, gs = torch.autograd.grad((mine * w).sum(), (pose, shape))
     assert torch.allclose(gp, gp_full, atol=1e-5, rtol=1e-4) and torch.allclose(gs, gs_full, atol=1e-5, rtol=1e-4)
 
-    normals = PoseSpace(body).rest_normals
+    normals = PhotoSpace(body).rest_normals
     off0 = torch.randn(1, body.num_vertices, 3, generator=g) * 0.01
     d = torch.randn(body.num_vertices, generator=g) * 0.02
     with torch.no_grad():

@@ -235,8 +235,8 @@ def test_user_label_images_are_stitched_in_uv(subject, body, tmp_path):
 
 
 def test_pose_prior_holds_generated_poses_and_rejects_broken_knees(subject, body):
+    from diffav.fit.prior import PoseSpace
     from diffav.registration.fit import rest_keypoints
-    from diffav.registration.prior import PoseSpace
 
     space = PoseSpace(body, rest_keypoints(body))
     reg = np.load(subject / "registration.npz")

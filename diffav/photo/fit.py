@@ -17,7 +17,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from diffav.photo.prior import FitState, PoseSpace
+from diffav.fit.loop import minimise
+from diffav.fit.skinning import KeypointModel
+from diffav.fit.terms import SilhouetteTerm, keypoint_energy, silhouette_view
+from diffav.photo.prior import FitState, PhotoSpace
+from diffav.render.camera import Camera, project_points
 
 log = logging.getLogger(__name__)
 
@@ -88,17 +92,16 @@ class BodyFit:
     clothed_vertices: np.ndarray | None = None
 
 
+# Depth the projection's division is clamped to while the camera moves, metres.
+MIN_DEPTH = 1e-3
+# Geman-McClure scale of the keypoint residuals, as a fraction of the person's height; the
+# classic scaling (about the squared residual when small), which keypoint_sigma then normalises.
+KEYPOINT_GM = 0.1
+
+
 def project(points: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    """(N, 3) world points -> (N, 2) pixels (OpenCV), through x ~ K (R X + t)."""
-    pc = points @ R.T + t
-    z = pc[:, 2:3].clamp(min=1e-3)
-    return pc[:, :2] / z * torch.stack([K[0, 0], K[1, 1]]) + torch.stack([K[0, 2], K[1, 2]])
-
-
-def _gmof(sq: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Geman-McClure of squared residuals: quadratic near 0, bounded for outliers."""
-    s2 = sigma * sigma
-    return s2 * sq / (s2 + sq)
+    """(N, 3) world points -> (N, 2) pixels (OpenCV) of a camera being fitted (R, t tensors)."""
+    return project_points(points, K, R, t, MIN_DEPTH)[0]
 
 
 def person_height_px(mask: np.ndarray | None, keypoints: np.ndarray) -> float:
@@ -147,9 +150,7 @@ def initial_state(body, keypoints: np.ndarray, K: np.ndarray, mask: np.ndarray |
 class _Objective:
     """Keypoint, prior and (optionally) silhouette terms of one photo."""
 
-    def __init__(self, body, space: PoseSpace, keypoints: np.ndarray, K: np.ndarray, height_px: float, cfg: FitConfig):
-        from diffav.photo.skinning import KeypointModel
-
+    def __init__(self, body, space: PhotoSpace, keypoints: np.ndarray, K: np.ndarray, height_px: float, cfg: FitConfig):
         self.body, self.space, self.cfg = body, space, cfg
         self.keypoint_model = KeypointModel(body)
         dt = body.dtype
@@ -174,9 +175,9 @@ class _Objective:
         return self.keypoint_model.orient(local, pose[:, 0])[0]
 
     def keypoint_term(self, joints: torch.Tensor, R, t) -> torch.Tensor:
-        px = project(joints, self.K, R, t)
-        sq = ((px - self.kp) / self.height).pow(2).sum(-1)
-        return (self.conf * _gmof(sq, 0.1)).sum() / self.conf.sum().clamp(min=1e-6) / self.cfg.keypoint_sigma**2
+        s2 = KEYPOINT_GM * KEYPOINT_GM
+        e = keypoint_energy(project(joints, self.K, R, t), self.kp, self.conf, s2, s2, norm=self.height)
+        return e / self.conf.sum().clamp(min=1e-6) / self.cfg.keypoint_sigma**2
 
     def prior_term(self, st: FitState, with_pose: bool = True) -> torch.Tensor:
         p = self.space.prior(st)
@@ -192,13 +193,7 @@ class _Objective:
             return float(err[sel].mean()) if sel.any() else float("nan")
 
 
-def _adam(params, lr: float):
-    return torch.optim.Adam(params, lr=lr)
-
-
-def camera_of(space: PoseSpace, st: FitState, K: np.ndarray, width: int, height: int):
-    from diffav.render.camera import Camera
-
+def camera_of(space: PhotoSpace, st: FitState, K: np.ndarray, width: int, height: int) -> Camera:
     with torch.no_grad():
         R, t = space.camera_rt(st)
     return Camera(K, R.double().numpy(), t.double().numpy(), width, height, "photo")
@@ -212,68 +207,49 @@ def fit_keypoints(obj: _Objective, st: FitState, cfg: FitConfig) -> FitState:
     groups = st.groups()
     for p in groups["camera"]:
         p.requires_grad_(True)
-    opt = _adam(groups["camera"], cfg.lr)
     with torch.no_grad():  # pose and shape are held: the keypoints before the global orientation too
         local = obj.keypoint_model.local_joints(obj.space.pose(st), obj.space.shape(st))
-    for _ in range(cfg.camera_iters):
-        opt.zero_grad()
+
+    def camera_step(_):
         R, t = obj.space.camera_rt(st)
-        loss = obj.keypoint_term(obj.joints(st, local), R, t) + obj.prior_term(st, with_pose=False)
-        loss.backward()
-        opt.step()
+        return obj.keypoint_term(obj.joints(st, local), R, t) + obj.prior_term(st, with_pose=False)
+
+    minimise(torch.optim.Adam(groups["camera"], lr=cfg.lr), cfg.camera_iters, camera_step)
     st.requires_grad_(True)
     st.thickness.requires_grad_(False)  # the keypoints say nothing about clothing
-    opt = _adam([p for n, g in groups.items() if n != "clothing" for p in g], cfg.lr)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(cfg.keypoint_iters, 1), eta_min=cfg.lr * 0.1)
-    for _ in range(cfg.keypoint_iters):
-        opt.zero_grad()
+    opt = torch.optim.Adam([p for n, g in groups.items() if n != "clothing" for p in g], lr=cfg.lr)
+
+    def body_step(_):
         R, t = obj.space.camera_rt(st)
-        loss = obj.keypoint_term(obj.joints(st), R, t) + obj.prior_term(st)
-        loss.backward()
-        opt.step()
-        sched.step()
+        return obj.keypoint_term(obj.joints(st), R, t) + obj.prior_term(st)
+
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(cfg.keypoint_iters, 1), eta_min=cfg.lr * 0.1)
+    minimise(opt, cfg.keypoint_iters, body_step, scheduler=sched)
     return st
 
 
-class SilhouetteTarget:
-    """The person mask at the silhouette renders' size, and a renderer for the body there."""
+class SilhouetteTarget(SilhouetteTerm):
+    """The person mask at the silhouette renders' size, and the body's silhouette there, seen
+    by the camera being fitted."""
 
     def __init__(self, body, mask: np.ndarray, K: np.ndarray, res: int, spp: int):
-        import cv2
-
         from diffav.core.mesh import body_render_mesh
-        from diffav.render.bridge import DiffRenderConfig, DiffRenderer
-        from diffav.render.camera import Camera
 
         h, w = mask.shape
-        s = res / max(h, w)
-        sw, sh = max(8, round(w * s)), max(8, round(h * s))
-        self.target = torch.from_numpy(cv2.resize(mask.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA))[..., None]
         # The renderer's camera is fixed (OpenCV R0 at the origin); the fit's camera motion is
         # applied to the vertices instead, so it gets gradients through torch.
         R0 = np.diag([1.0, -1.0, -1.0])
-        cam = Camera(K, R0, np.zeros(3), w, h, "photo").resized(sw, sh)
-        cam.K[1, 1] = cam.K[0, 0]  # rounding the size leaves fx, fy a hair apart
+        cam, target = silhouette_view(mask, Camera(K, R0, np.zeros(3), w, h, "photo"), res)
         with torch.no_grad():
             v = body().vertices[0].cpu().numpy()
-        mesh, self.split = body_render_mesh(v, body.faces.cpu().numpy(), body.uv.cpu().numpy(), body.uv_faces.cpu().numpy(), name="fitbody")
-        self.renderer = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=spp, mode="silhouette"))
-        self.index = torch.from_numpy(self.split.vertex_index)
+        mesh, split = body_render_mesh(v, body.faces.cpu().numpy(), body.uv.cpu().numpy(), body.uv_faces.cpu().numpy(), name="fitbody")
+        super().__init__(mesh, split, cam, target, spp)
         self.R0 = torch.from_numpy(R0)
-        self.area = float(self.target.sum().clamp(min=1.0))
 
     def render(self, vertices: torch.Tensor, R: torch.Tensor, t: torch.Tensor, seed: int = 0) -> torch.Tensor:
         """(h, w, 1) silhouette of world vertices (V, 3) seen by camera (R, t)."""
         pc = vertices @ R.T + t
-        fixed = pc @ self.R0.to(pc.dtype)  # R0^T p (R0 is symmetric): the fixed camera sees pc
-        return self.renderer(fixed[self.index].float(), seed=seed)
-
-    def loss(self, sil: torch.Tensor) -> torch.Tensor:
-        return (sil - self.target).pow(2).sum() / self.area
-
-    def iou(self, sil: torch.Tensor) -> float:
-        a, b = sil.detach() > 0.5, self.target > 0.5
-        return float((a & b).sum()) / max(float((a | b).sum()), 1.0)
+        return super().render(pc @ self.R0.to(pc.dtype), seed)  # R0^T p (R0 is symmetric): the fixed camera sees pc
 
 
 def fit_silhouette(obj: _Objective, st: FitState, target: SilhouetteTarget, cfg: FitConfig) -> tuple[FitState, list[float]]:
@@ -283,21 +259,16 @@ def fit_silhouette(obj: _Objective, st: FitState, target: SilhouetteTarget, cfg:
     lr = cfg.silhouette_lr
     opt = torch.optim.Adam([{"params": groups["camera"], "lr": lr / 3}, {"params": groups["pose"] + groups["shape"], "lr": lr},
                             {"params": groups["clothing"], "lr": lr * cfg.clothing_lr}])
-    curve = []
-    best, best_loss = st.detached(), float("inf")
-    for i in range(cfg.silhouette_iters):
-        opt.zero_grad()
+
+    def step(i):
         out, R, t = obj.forward(st, obj.space.offsets(st) if cfg.clothing else None)
         sil = target.render(out.vertices[0], R, t, seed=i)
-        sil_loss = target.loss(sil)
-        loss = cfg.silhouette_weight * sil_loss * 100.0 + obj.keypoint_term(out.joints[0], R, t) + obj.prior_term(st)
-        loss.backward()
-        value = float(loss.detach())
-        curve.append(value)
-        if value < best_loss:  # the state rendered this iteration; noisy renders make the last one no better
-            best, best_loss = st.detached(), value
-        opt.step()
-    return best, curve
+        return cfg.silhouette_weight * target.loss(sil) * 100.0 + obj.keypoint_term(out.joints[0], R, t) + obj.prior_term(st)
+
+    start = st.detached()
+    # The best state rendered: noisy renders make the last one no better.
+    trace = minimise(opt, cfg.silhouette_iters, step, snapshot=st.detached)
+    return (start if trace.best is None else trace.best), trace.values
 
 
 def surface_iou(vertices: np.ndarray, body, camera, mask: np.ndarray) -> float:
@@ -331,7 +302,7 @@ def fit_body(body, keypoints: np.ndarray, K: np.ndarray, width: int, height: int
     cfg = cfg or FitConfig()
     seconds = {}
     t0 = time.perf_counter()
-    space = PoseSpace(body)
+    space = PhotoSpace(body)
     height_px = person_height_px(mask, keypoints)
     obj = _Objective(body, space, keypoints, K, height_px, cfg)
     st = initial_state(body, keypoints, K, mask, cut_off or [])

@@ -101,10 +101,7 @@ def photo_partial_maps(photo_srgb: np.ndarray, mask: np.ndarray, body, vertices:
         keep &= ~(cv2.dilate(edges.astype(np.uint8), np.ones((2 * erode + 1,) * 2, np.uint8)) > 0)
 
     pos, normal, layout = texel_samples(body, vertices, res)
-    pc = pos @ camera.R.T + camera.t
-    z = pc[..., 2]
-    px = np.stack([camera.K[0, 0] * pc[..., 0] / np.maximum(z, 1e-6) + camera.K[0, 2],
-                   camera.K[1, 1] * pc[..., 1] / np.maximum(z, 1e-6) + camera.K[1, 2]], -1)
+    px, z = camera.project(pos, min_depth=1e-6)
     xi, yi = np.round(px[..., 0]).astype(np.int64), np.round(px[..., 1]).astype(np.int64)
     inside = layout & (z > 0) & (xi >= 0) & (yi >= 0) & (xi < W) & (yi < H)
     xi, yi = np.clip(xi, 0, W - 1), np.clip(yi, 0, H - 1)

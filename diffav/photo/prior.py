@@ -4,7 +4,9 @@ The body's pose is reduced to the bones a standing person moves (spine, neck, he
 upper arms, elbows, hips, knees, feet): ball joints as world-axis rotation vectors (Anny's
 "local-ref" deltas: world-aligned axes carried along by the parents, the same parameters the
 synthetic poses are drawn in), elbows and knees as hinges about their rest-pose axis with a
-small off-axis residual. The prior is a Gaussian around Anny's rest pose per bone, one-sided
+small off-axis residual. These are a smaller parameterisation of the fits' one pose space,
+:class:`diffav.fit.prior.PoseSpace` (the world-axis rotations of the free bones), which turns
+them into the body's full pose. The prior is a Gaussian around Anny's rest pose per bone, one-sided
 limits on the hinges (no hyper-extended knee or elbow), and a Gaussian on the phenotypes around
 the average body.
 
@@ -24,7 +26,8 @@ import torch
 from diffav.body.anny_body import PHENOTYPES
 from diffav.body.base import PART_NAMES
 from diffav.data.synth.config import SynthConfig
-from diffav.registration.prior import SHAPE_MEAN as _REGISTRATION_SHAPE_MEAN
+from diffav.fit.prior import SHAPE_MEAN as _REGISTRATION_SHAPE_MEAN
+from diffav.fit.prior import PoseSpace, elbow_hinge_axis, range_walls
 
 # (name, bones it drives, split across them, prior std in radians)
 BALL = (
@@ -70,11 +73,8 @@ def hinge_axes(body) -> dict[str, np.ndarray]:
     names = body.joint_names
     axes = {}
     for side, name in (("L", "left"), ("R", "right")):
-        d = j[names.index(f"{name}_elbow")] - j[names.index(f"{name}_shoulder")]
-        d /= np.linalg.norm(d)
         s = 1.0 if side == "L" else -1.0
-        hinge = np.cross(d, (0.0, 0.0, 1.0))
-        axes[f"elbow.{side}"] = s * hinge / np.linalg.norm(hinge)
+        axes[f"elbow.{side}"] = elbow_hinge_axis(j[names.index(f"{name}_shoulder")], j[names.index(f"{name}_elbow")], s)[0]
         axes[f"knee.{side}"] = np.array([1.0, 0.0, 0.0])
     return axes
 
@@ -127,27 +127,29 @@ class FitState:
         return FitState(**{k: v.detach().clone() for k, v in self.__dict__.items()})
 
 
-class PoseSpace:
-    """Maps a :class:`FitState` to the body's full pose, shape and the camera.
+class PhotoSpace:
+    """Maps a :class:`FitState` to the body's full pose (through the fits' one
+    :class:`~diffav.fit.prior.PoseSpace`), shape and the camera.
 
     Args:
         body: the :class:`~diffav.body.anny_body.AnnyBody`.
     """
 
     def __init__(self, body):
-        from diffav.body.anny_body import ANNY_TO_WORLD
-
         self.body = body
         self.dtype = body.dtype
+        with torch.no_grad():
+            rest_joints = body().joints[0].cpu().numpy()
+        self.bones = PoseSpace(body, rest_joints)
         index = {n: i for i, n in enumerate(body.bone_names)}
-        self.C = ANNY_TO_WORLD.to(self.dtype)
         rows, cols, weights = [], [], []
         for k, (_, bones, _) in enumerate(BALL):
             for b in bones:
                 rows.append(index[b])
                 cols.append(k)
                 weights.append(1.0 / len(bones))
-        # (J, NB) spreads each ball parameter over its bones.
+        # (J, NB) spreads each ball parameter over its bones (all of them free bones of
+        # self.bones). Over all J, not the free bones' rows: the same sums in the same order.
         spread = torch.zeros(body.num_joints, len(BALL), dtype=self.dtype)
         spread[rows, cols] = torch.tensor(weights, dtype=self.dtype)
         self.spread = spread
@@ -184,9 +186,7 @@ class PoseSpace:
         world = self.spread @ st.ball  # (J, 3) world-axis rotation vectors
         hinge = st.hinge[:, None] * self.hinge_axes + st.hinge_residual
         world = world.index_add(0, self.hinge_index, hinge)
-        local = world @ self.C  # world -> Anny axes: C^T v, as rows
-        root = self.global_orient(st)
-        return torch.cat([root[None], local[1:]], 0)[None]
+        return self.bones.full_pose(world[self.bones.bone_index], self.global_orient(st))
 
     def shape(self, st: FitState) -> torch.Tensor:
         """(1, S) phenotypes, clamped to [0, 1]."""
@@ -206,13 +206,12 @@ class PoseSpace:
 
     def prior(self, st: FitState) -> dict[str, torch.Tensor]:
         """Negative log prior terms (each a sum of squared standardised values)."""
-        over = torch.relu(self.hinge_lo - st.hinge) + torch.relu(st.hinge - self.hinge_hi)
         shape = self.shape_mean + st.shape_delta
         return {
             "pose": ((st.ball / self.ball_std[:, None]) ** 2).sum()
             + ((st.hinge / self.hinge_std) ** 2).sum()
             + ((st.hinge_residual / self.residual_std[:, None]) ** 2).sum(),
-            "limits": (over / 0.05).pow(2).sum() + ((torch.relu(-shape) + torch.relu(shape - 1.0)) / 0.02).pow(2).sum(),
+            "limits": range_walls(st.hinge, self.hinge_lo, self.hinge_hi, 0.05) + range_walls(shape, 0.0, 1.0, 0.02),
             "shape": ((st.shape_delta / SHAPE_STD) ** 2).sum(),
             "camera": (st.lean / LEAN_STD).pow(2).sum() + (st.cam_rot[1] / ROLL_STD) ** 2 + (st.cam_rot[0] / PITCH_STD) ** 2,
             "clothing": (((st.thickness - THICKNESS_MEAN) / THICKNESS_STD) ** 2).sum() + (torch.relu(-st.thickness) / 0.002).pow(2).sum(),

@@ -33,6 +33,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
+from diffav.fit.loop import minimise
+from diffav.fit.terms import SilhouetteTerm, laplacian_energy, silhouette_view
+
 
 @dataclass
 class RefineConfig:
@@ -78,28 +81,19 @@ class Refined:
     info: dict
 
 
-def silhouette_setup(avatar, mask: np.ndarray, camera, res: int, pad: float, spp: int):
-    """The silhouette renderer of both geometry phases: the view scaled to a long side of at
-    most ``res`` and cropped to the person's window (grown by ``pad`` of that side), since the
-    backward's cost is per pixel and most pixels are backdrop. Returns (camera, (h, w, 1) mask,
-    DiffRenderer, (Vr,) body vertex of each render vertex)."""
-    import cv2
-
+def silhouette_setup(avatar, mask: np.ndarray, camera, res: int, pad: float, spp: int) -> tuple[object, SilhouetteTerm]:
+    """The silhouette term of both geometry phases: the view scaled to a long side of at most
+    ``res`` and cropped to the person's window (grown by ``pad`` of that side), since the
+    backward's cost is per pixel and most pixels are backdrop. Returns (camera, term)."""
     from diffav.avatar.assemble import avatar_render_mesh
     from diffav.photo.inputs import person_window
-    from diffav.render.bridge import DiffRenderConfig, DiffRenderer
 
-    H, W = mask.shape
-    s = min(1.0, res / max(H, W))
-    sw, sh = max(8, round(W * s)), max(8, round(H * s))
-    cam = camera.resized(sw, sh)  # a copy even at the same size: K is adjusted below
-    cam.K[1, 1] = cam.K[0, 0]
-    m = cv2.resize(mask.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA) if s < 1 else mask.astype(np.float32)
+    cam, m = silhouette_view(mask, camera, res, upscale=False)
+    sh, sw = m.shape
     x0, y0, x1, y1 = person_window(m > 0.5, pad=max(8, round(pad * max(sw, sh))))
     cam = cam.cropped(x0, y0, x1 - x0, y1 - y0)
     mesh, split = avatar_render_mesh(avatar)
-    outline = DiffRenderer(mesh, cam, config=DiffRenderConfig(spp=spp, mode="silhouette"))
-    return cam, torch.from_numpy(np.ascontiguousarray(m[y0:y1, x0:x1]))[..., None], outline, torch.from_numpy(split.vertex_index)
+    return cam, SilhouetteTerm(mesh, split, cam, m[y0:y1, x0:x1], spp)
 
 
 def refine_geometry(avatar, mask: np.ndarray, fit, body, cfg: RefineConfig):
@@ -107,12 +101,12 @@ def refine_geometry(avatar, mask: np.ndarray, fit, body, cfg: RefineConfig):
     vertices, pose (J, 3), camera, state, info)."""
     import roma
 
-    from diffav.photo.prior import PoseSpace
+    from diffav.photo.prior import PhotoSpace
     from diffav.render.camera import Camera
 
-    cam, m, outline, index = silhouette_setup(avatar, mask, fit.camera, cfg.res, 0.06, cfg.spp)
+    cam, term = silhouette_setup(avatar, mask, fit.camera, cfg.res, 0.06, cfg.spp)
 
-    space = PoseSpace(body)
+    space = PhotoSpace(body)
     st = fit.state.detached()
     pose0 = [p.detach().clone() for p in st.groups()["pose"]]
     st.requires_grad_(False)
@@ -126,32 +120,29 @@ def refine_geometry(avatar, mask: np.ndarray, fit, body, cfg: RefineConfig):
     shape = torch.from_numpy(avatar.shape)[None].to(body.dtype)
     opt = torch.optim.Adam([{"params": [d_rot, d_t], "lr": cfg.lr_camera}, {"params": st.groups()["pose"], "lr": cfg.lr_pose},
                             {"params": [d_thick], "lr": cfg.lr_thickness}])
-    area = m.sum().clamp(min=1.0)
     std = cfg.correction_std
 
     def offsets():
         return offsets0 + (d_thick[space.part_labels][:, None] * space.rest_normals)[None]
 
-    losses, ious = [], []
-    best = (float("inf"), None)
-    for i in range(cfg.iters):
-        opt.zero_grad()
+    ious = []
+
+    def step(i):
         v = body(pose=space.pose(st), shape=shape, offsets=offsets()).vertices[0].double()
         pc = (v @ R.T + t) @ roma.rotvec_to_rotmat(d_rot).T + d_t
-        sil = outline(((pc - t) @ R)[index].float(), seed=i)  # the renderer's camera is `cam`: R^T (p - t)
-        sil_loss = (sil - m).pow(2).sum() / area
+        sil = term.render((pc - t) @ R, seed=i)  # the renderer's camera is `cam`: R^T (p - t)
+        sil_loss = term.loss(sil)
+        ious.append(term.iou(sil))
         prior = sum(((p - p0) / std).pow(2).sum() for p, p0 in zip(st.groups()["pose"], pose0))
         prior = (prior + (d_rot / std).pow(2).sum() + (d_t / std).pow(2).sum() + (d_thick / std).pow(2).sum()) * 1e-4
-        (sil_loss + prior).backward()
-        value = float(sil_loss.detach())
-        if value < best[0]:  # the state this render saw; the last step need not be the best
-            best = (value, (d_rot.detach().clone(), d_t.detach().clone(), d_thick.detach().clone(), st.detached()))
-        opt.step()
-        losses.append(value)
-        a, b = sil.detach() > 0.5, m > 0.5
-        ious.append(float((a & b).sum() / (a | b).sum().clamp(min=1)))
+        return sil_loss + prior, sil_loss.detach()
+
+    # The state this render saw; the last step need not be the best.
+    trace = minimise(opt, cfg.iters, step, snapshot=lambda: (d_rot.detach().clone(), d_t.detach().clone(), d_thick.detach().clone(), st.detached()))
+    losses = trace.values
+    best = (trace.best_value, trace.best)
     if best[1] is not None:
-        d_rot.data, d_t.data, d_thick.data, st = best[1][0], best[1][1], best[1][2], best[1][3]
+        d_rot.data, d_t.data, d_thick.data, st = best[1]
     with torch.no_grad():
         Rd = roma.rotvec_to_rotmat(d_rot).numpy()
         new_cam = Camera(fit.camera.K, Rd @ fit.camera.R, Rd @ fit.camera.t + d_t.detach().numpy(), fit.camera.width, fit.camera.height, fit.camera.name)
@@ -170,12 +161,12 @@ def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
     """Phase 2: a per-vertex offset along the rest normals, on top of phase 1's clothing, moved
     by the differentiable silhouette at (up to) the photo's own resolution. Returns (vertices
     (V, 3), offsets (V, 3), rest vertices, info)."""
-    from diffav.photo.prior import PoseSpace
-    from diffav.photo.skinning import offset_directions
-    from diffav.registration.surface import uniform_laplacian
+    from diffav.core.geometry import uniform_laplacian
+    from diffav.fit.skinning import offset_directions
+    from diffav.photo.prior import PhotoSpace
 
-    cam, m, outline, index = silhouette_setup(avatar, mask, camera, cfg.surface_res, 0.04, cfg.spp)
-    space = PoseSpace(body)
+    cam, term = silhouette_setup(avatar, mask, camera, cfg.surface_res, 0.04, cfg.spp)
+    space = PhotoSpace(body)
     normals = space.rest_normals
     L = uniform_laplacian(avatar.faces, len(avatar.offsets)).to(body.dtype)
     offsets0 = torch.from_numpy(avatar.offsets)[None].to(body.dtype)
@@ -183,28 +174,24 @@ def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
     pose = torch.from_numpy(avatar.pose)[None].to(body.dtype)
     d = torch.zeros(len(avatar.offsets), dtype=body.dtype, requires_grad=True)
     opt = torch.optim.Adam([d], lr=cfg.lr_surface)
-    area = m.sum().clamp(min=1.0)
     # The Laplacian is scaled to the pixel size: a bump one pixel wide costs as much as it gains.
     px = abs(float(cam.t[2])) / float(cam.K[0, 0])
-    losses, ious = [], []
-    best = (float("inf"), None)
+    ious = []
     with torch.no_grad():  # pose and shape are held: each vertex moves along one direction
         base = body(pose=pose, shape=shape, offsets=offsets0).vertices[0]
         along = offset_directions(body, pose, shape, normals)
-    for i in range(cfg.surface_iters):
-        opt.zero_grad()
+
+    def step(i):
         v = base + d[:, None] * along  # = body(pose, shape, offsets0 + d n).vertices[0]
-        sil = outline(v[index].float(), seed=1000 + i)
-        sil_loss = (sil - m).pow(2).sum() / area
-        reg = cfg.surface_smooth * (torch.sparse.mm(L, d[:, None]) / px).pow(2).mean() + (d / cfg.surface_std).pow(2).mean() * 1e-3
-        (sil_loss + reg).backward()
-        value = float(sil_loss.detach())
-        if value < best[0]:
-            best = (value, d.detach().clone())
-        opt.step()
-        losses.append(value)
-        a, b = sil.detach() > 0.5, m > 0.5
-        ious.append(float((a & b).sum() / (a | b).sum().clamp(min=1)))
+        sil = term.render(v, seed=1000 + i)
+        sil_loss = term.loss(sil)
+        ious.append(term.iou(sil))
+        reg = cfg.surface_smooth * laplacian_energy(L, d[:, None], px) + (d / cfg.surface_std).pow(2).mean() * 1e-3
+        return sil_loss + reg, sil_loss.detach()
+
+    trace = minimise(opt, cfg.surface_iters, step, snapshot=lambda: d.detach().clone())
+    losses = trace.values
+    best = (trace.best_value, trace.best)
     if best[1] is not None:
         d.data = best[1]
     with torch.no_grad():
@@ -283,21 +270,20 @@ def refine_texture(avatar, photo_srgb: np.ndarray, mask: np.ndarray, camera, vis
     partial_seen = cv2.resize(visible.astype(np.float32), (T, T), interpolation=cv2.INTER_LINEAR)
     free = torch.from_numpy(np.maximum(np.clip(seen / cfg.seen_weight, 0, 1), partial_seen).clip(0, 1).astype(np.float32))[None, None]
     tex = tex0.clone().requires_grad_(True)
-    opt = torch.optim.Adam([tex], lr=0.05)
-    first = last = float("nan")
     n = int(use_px.sum())
-    for i in range(cfg.texture_iters):
-        opt.zero_grad()
+
+    def step(_):
         col = torch.nn.functional.grid_sample(tex, grid, mode="bilinear", align_corners=False)[0, :, 0].T  # (N, 3)
         pred = torch.zeros(n, 3).index_add_(0, owner, S * col)
         fit_loss = ((pred - target).pow(2) + 1e-4).sqrt().mean()  # Charbonnier: where pixels disagree on a texel, most of them win
-        loss = fit_loss + cfg.anchor * ((1 - free) * (tex - tex0).pow(2)).mean()
-        loss.backward()
-        opt.step()
+        return fit_loss + cfg.anchor * ((1 - free) * (tex - tex0).pow(2)).mean(), fit_loss.detach()
+
+    def clamp():
         with torch.no_grad():
             tex.clamp_(0.0, 1.0)
-        last = float(fit_loss.detach())
-        first = last if i == 0 else first
+
+    trace = minimise(torch.optim.Adam([tex], lr=0.05), cfg.texture_iters, step, after_step=clamp)
+    first, last = (trace.first, trace.last) if trace.values else (float("nan"), float("nan"))
     out = np.clip(linear_to_srgb(tex.detach()[0].permute(1, 2, 0).numpy()), 0.0, 1.0).astype(np.float32)
     return out, {"pixels": n, "texture_loss_first": first, "texture_loss_last": last, "texture_supersample": k}
 

@@ -8,7 +8,7 @@
 2. :mod:`~diffav.registration.views` + :mod:`~diffav.registration.keypoints`: render 8 orbit
    views with Mitsuba and find COCO-17 joints in each with MediaPipe 0.10.14 (or read them from
    a ``--keypoints`` JSON).
-3. :mod:`~diffav.registration.fit` with the pose prior of :mod:`~diffav.registration.prior`
+3. :mod:`~diffav.registration.fit` with the pose prior of :mod:`~diffav.fit.prior`
    (Anny has no learned one: joint limits and a Gaussian around standing poses): keypoint
    initialisation, pose and shape to the scan's surface, then free vertices A tied to the body
    (Geman-McClure surface terms, ``sum_i w_i |A_i - M_i|^2`` stiffer on hands, feet and face).

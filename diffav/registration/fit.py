@@ -3,7 +3,7 @@
 1. **Initialisation** (:func:`fit_keypoints`): the body's COCO joints, projected into the orbit
    views, are pulled to the 2D joints found there (Geman-McClure on pixel residuals, annealed
    from a wide to a narrow scale), over the global orientation and translation, the free bones
-   (:mod:`diffav.registration.prior`) and the phenotypes, with the pose and shape priors. The
+   (:mod:`diffav.fit.prior`) and the phenotypes, with the pose and shape priors. The
    global yaw is searched first from several starts. Each view's joints may come left/right
    swapped (a detector cannot tell a back from a front): each view takes the better of the two.
 2. **Body to surface** (:func:`fit_nonrigid`, first phase): pose and shape alone fit the scan's
@@ -25,14 +25,11 @@ import numpy as np
 import torch
 
 from diffav.core.geometry import uniform_laplacian
+from diffav.fit.loop import linear_decay, minimise
+from diffav.fit.prior import SHAPE_MEAN, PoseSpace
+from diffav.fit.surface import SurfaceTarget, surface_energy
+from diffav.fit.terms import keypoint_energy, laplacian_energy
 from diffav.registration.keypoints import COCO_FLIP
-from diffav.registration.prior import SHAPE_MEAN, PoseSpace
-from diffav.registration.surface import (
-    SurfaceTarget,
-    geman_mcclure,
-    surface_energy,
-)
-from diffav.registration.views import project
 
 # Per-vertex weights of the coupling |A - M|^2 by body part (PART_NAMES), relative to 1.
 STIFF_PARTS = {"hand_l": 12.0, "hand_r": 12.0, "foot_l": 4.0, "foot_r": 4.0}
@@ -139,11 +136,11 @@ class KeypointTerm:
     def __init__(self, cameras, keypoints: np.ndarray):
         self.cameras = list(cameras)
         kp = torch.as_tensor(np.asarray(keypoints, np.float32))
-        self.xy = kp[..., :2]
+        self.size = float(max(self.cameras[0].width, self.cameras[0].height))
+        self.xy = kp[..., :2] / self.size  # image fractions
         self.conf = kp[..., 2]
         self.xy_flip = self.xy[:, list(COCO_FLIP)]
         self.conf_flip = self.conf[:, list(COCO_FLIP)]
-        self.size = float(max(self.cameras[0].width, self.cameras[0].height))
         self.valid = (self.conf > 0.2).sum(1) >= 6  # views where a person was found
 
     def __call__(self, joints: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -153,14 +150,18 @@ class KeypointTerm:
         for v, cam in enumerate(self.cameras):
             if not self.valid[v]:
                 continue
-            uv, _ = project(cam, joints)
-            uv = uv / self.size
-            e = geman_mcclure(((uv - self.xy[v] / self.size) ** 2).sum(-1), s2)
-            ef = geman_mcclure(((uv - self.xy_flip[v] / self.size) ** 2).sum(-1), s2)
-            a = (self.conf[v] * e).sum()
-            b = (self.conf_flip[v] * ef).sum()
+            uv = cam.project(joints, min_depth=1e-6)[0] / self.size
+            # Dimensionless robust cost (saturating at 1 per joint), as the surface terms'.
+            a = keypoint_energy(uv, self.xy[v], self.conf[v], s2, 1.0)
+            b = keypoint_energy(uv, self.xy_flip[v], self.conf_flip[v], s2, 1.0)
             total = total + torch.minimum(a, b)
         return total / max(int(self.valid.sum()), 1)
+
+
+def _adam(groups) -> torch.optim.Adam:
+    """Adam with one step size per tensor: ``groups`` ((tensor, lr), ...); metres for
+    translations and vertices, radians for rotations."""
+    return torch.optim.Adam([{"params": [p], "lr": lr} for p, lr in groups])
 
 
 def _yaw_vec(yaw: float) -> torch.Tensor:
@@ -189,14 +190,13 @@ def fit_keypoints(body, space: PoseSpace, term: KeypointTerm, scan_centre: np.nd
         orient, transl = start(yaw)
         orient, transl = orient.requires_grad_(), transl.requires_grad_()
         free = torch.zeros(K, 3)
-        opt = torch.optim.Adam([{"params": [orient], "lr": 0.05}, {"params": [transl], "lr": 0.02}])
-        for it in range(cfg.yaw_iters):
-            opt.zero_grad()
+        opt = _adam(((orient, 0.05), (transl, 0.02)))
+
+        def yaw_step(_, free=free, orient=orient, transl=transl):
             out = body(pose=space.full_pose(free, orient), shape=shape0[None], transl=transl[None])
-            loss = term(out.joints[0, :17], 0.1)
-            loss.backward()
-            opt.step()
-        e = float(loss.detach())
+            return term(out.joints[0, :17], 0.1)
+
+        e = minimise(opt, cfg.yaw_iters, yaw_step).last
         if best is None or e < best[0]:
             best = (e, orient.detach().clone(), transl.detach().clone())
         if progress:
@@ -206,29 +206,17 @@ def fit_keypoints(body, space: PoseSpace, term: KeypointTerm, scan_centre: np.nd
     shape = shape0.clone().requires_grad_()
     orient.requires_grad_()
     transl.requires_grad_()
-    opt = torch.optim.Adam(
-        [
-            {"params": [orient], "lr": 0.02},
-            {"params": [transl], "lr": 0.01},
-            {"params": [free], "lr": 0.03},
-            {"params": [shape], "lr": 0.01},
-        ]
-    )
-    energies = []
-    for it in range(cfg.init_iters):
+    opt = _adam(((orient, 0.02), (transl, 0.01), (free, 0.03), (shape, 0.01)))
+
+    def init_step(it):
         # Anneal the robust scale from 8 % to 1.5 % of the image.
         frac = it / max(cfg.init_iters - 1, 1)
         sigma = 0.08 * (0.015 / 0.08) ** frac
-        opt.zero_grad()
         out = body(pose=space.full_pose(free, orient), shape=shape[None], transl=transl[None])
         e_kp = term(out.joints[0, :17], sigma)
-        pr = space.prior(free, shape)
-        loss = e_kp + 1e-3 * pr.total
-        loss.backward()
-        opt.step()
-        with torch.no_grad():
-            shape.clamp_(0.0, 1.0)
-        energies.append(float(e_kp.detach()))
+        return e_kp + 1e-3 * space.prior(free, shape).total, e_kp.detach()
+
+    energies = minimise(opt, cfg.init_iters, init_step, after_step=_clamp_phenotypes(shape)).values
     fit = BodyFit(free.detach(), orient.detach(), transl.detach(), shape.detach())
     fit.history["keypoints"] = {"start": energies[0], "end": energies[-1], "yaw_start_energy": best[0]}
     return fit
@@ -253,30 +241,28 @@ def coupling_weights(body) -> torch.Tensor:
     return torch.from_numpy(w)
 
 
-def _decay(opt, steps: int, final: float = 0.1):
-    """Linear decay of every learning rate to ``final`` of its start over ``steps``: Adam at a
-    constant rate keeps wandering in the noise of the sampled correspondences."""
-    return torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 1.0 - (1.0 - final) * min(i / max(steps - 1, 1), 1.0))
+def _clamp_phenotypes(shape: torch.Tensor):
+    def clamp():
+        with torch.no_grad():
+            shape.clamp_(0.0, 1.0)
+
+    return clamp
 
 
 def _optimise(opt, iters: int, step, shape: torch.Tensor, hist: dict, key: str, progress=None) -> None:
-    """``iters`` Adam steps of ``step(it) -> (loss, stats)`` under :func:`_decay`, phenotypes kept
-    in [0, 1]; ``hist[key]`` gets the surface statistics of the first and last steps."""
-    sched = _decay(opt, iters)
-    stats = {}
-    for it in range(iters):
-        opt.zero_grad()
-        loss, stats = step(it)
-        loss.backward()
-        opt.step()
-        sched.step()
-        with torch.no_grad():
-            shape.clamp_(0.0, 1.0)
-        if progress:
-            progress()
-        if it == 0:
-            hist[key] = {"start": stats}
-    hist.setdefault(key, {})["end"] = stats
+    """``iters`` steps of ``step(it) -> (loss, stats)`` under :func:`~diffav.fit.loop.linear_decay`,
+    phenotypes kept in [0, 1]; ``hist[key]`` gets the surface statistics of the first and last steps."""
+    stats = []
+
+    def ranked(it):
+        loss, st = step(it)
+        stats.append(st)
+        return loss
+
+    minimise(opt, iters, ranked, scheduler=linear_decay(opt, iters), after_step=_clamp_phenotypes(shape), progress=progress)
+    if stats:
+        hist[key] = {"start": stats[0]}
+    hist.setdefault(key, {})["end"] = stats[-1] if stats else {}
 
 
 def fit_nonrigid(body, space: PoseSpace, fit: BodyFit, target: SurfaceTarget, cfg: FitConfig,
@@ -294,14 +280,7 @@ def fit_nonrigid(body, space: PoseSpace, fit: BodyFit, target: SurfaceTarget, cf
     def model():
         return body(pose=space.full_pose(free, orient), shape=shape[None], transl=transl[None])
 
-    opt = torch.optim.Adam(
-        [
-            {"params": [orient], "lr": 0.01},
-            {"params": [transl], "lr": 0.005},
-            {"params": [free], "lr": 0.015},
-            {"params": [shape], "lr": 0.01},
-        ]
-    )
+    opt = _adam(((orient, 0.01), (transl, 0.005), (free, 0.015), (shape, 0.01)))
 
     def body_step(it):
         frac = it / max(cfg.body_iters - 1, 1)
@@ -323,15 +302,7 @@ def fit_nonrigid(body, space: PoseSpace, fit: BodyFit, target: SurfaceTarget, cf
     A.requires_grad_()
     w = coupling_weights(body)
     L = uniform_laplacian(faces.cpu().numpy(), body.num_vertices)
-    opt = torch.optim.Adam(
-        [
-            {"params": [A], "lr": 0.001},
-            {"params": [orient], "lr": 0.003},
-            {"params": [transl], "lr": 0.002},
-            {"params": [free], "lr": 0.005},
-            {"params": [shape], "lr": 0.003},
-        ]
-    )
+    opt = _adam(((A, 0.001), (orient, 0.003), (transl, 0.002), (free, 0.005), (shape, 0.003)))
 
     def free_step(it):
         M = model().vertices[0]
@@ -339,7 +310,7 @@ def fit_nonrigid(body, space: PoseSpace, fit: BodyFit, target: SurfaceTarget, cf
         e, stats = surface_energy(A, n, target, target.sample(cfg.samples), cfg.surface_sigma)
         D = A - M
         couple = (w * (D**2).sum(-1)).mean() / cfg.coupling_sigma**2
-        lap = (torch.sparse.mm(L, D) ** 2).sum(-1).mean() / cfg.laplacian_sigma**2
+        lap = laplacian_energy(L, D, cfg.laplacian_sigma)
         return e + 0.05 * couple + 0.05 * lap + cfg.prior_weight * space.prior(free, shape).total, stats
 
     _optimise(opt, cfg.free_iters, free_step, shape, hist, "free_vertices", progress)

@@ -222,13 +222,13 @@ def register_scan(cfg: RegisterConfig) -> RegistrationResult:
 
     from diffav.body import default_body
     from diffav.core.labels import GARMENT_LABELS
+    from diffav.fit.prior import PoseSpace
+    from diffav.fit.surface import SurfaceTarget
     from diffav.registration import bake, metrics, segment
     from diffav.registration import fit as fitting
     from diffav.registration.closest import MeshQuery
     from diffav.registration.keypoints import detect_keypoints, load_keypoints
-    from diffav.registration.prior import PoseSpace
     from diffav.registration.scan import load_scan
-    from diffav.registration.surface import SurfaceTarget
     from diffav.registration.views import orbit_cameras, render_views, seg_cameras
     from diffav.registration.writer import write_registered_subject
 

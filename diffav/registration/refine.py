@@ -19,11 +19,10 @@ import numpy as np
 import torch
 
 from diffav.core.geometry import uniform_laplacian
-from diffav.registration.fit import (
-    BodyFit,
-    SurfaceTarget,
-    surface_energy,
-)
+from diffav.fit.loop import minimise
+from diffav.fit.surface import SurfaceTarget, surface_energy
+from diffav.fit.terms import laplacian_energy
+from diffav.registration.fit import BodyFit
 
 
 @dataclass
@@ -122,9 +121,8 @@ def refine_registration(body, space, fit: BodyFit, scan, target: SurfaceTarget, 
     L = uniform_laplacian(faces, body.num_vertices)
     opt = torch.optim.Adam([A], lr=cfg.lr)
     t0 = time.perf_counter()
-    step_losses = []
-    for it in range(cfg.iters):
-        opt.zero_grad()
+
+    def step(it):
         v = A[vidx].float()
         loss_img = A.new_zeros(())
         for j in range(cfg.views_per_step):
@@ -138,13 +136,10 @@ def refine_registration(body, space, fit: BodyFit, scan, target: SurfaceTarget, 
         n = vertex_normals(A.detach(), body.faces)
         e_surf, _ = surface_energy(A, n, target, target.sample(4000), 0.01)
         D = A - A0
-        reg = ((D**2).sum(-1).mean() / 0.005**2 + (torch.sparse.mm(L, D) ** 2).sum(-1).mean() / 0.001**2) * 1e-3
-        loss = loss_img + cfg.surface_weight * e_surf + reg
-        loss.backward()
-        opt.step()
-        step_losses.append(round(float(loss_img.detach()), 6))
-        if progress:
-            progress()
+        reg = ((D**2).sum(-1).mean() / 0.005**2 + laplacian_energy(L, D, 0.001)) * 1e-3
+        return loss_img + cfg.surface_weight * e_surf + reg, loss_img.detach()
+
+    step_losses = [round(v, 6) for v in minimise(opt, cfg.iters, step, progress=progress).values]
     seconds = time.perf_counter() - t0
     A1 = A.detach()
     after = evaluate(A1)

@@ -86,17 +86,3 @@ def render_views(scan, cameras: list[Camera], spp: int = 16, rgb: bool = True, p
         views.append(ScanView(cam, img, surf.mask, surf.depth, face))
     return views
 
-
-def project(cam: Camera, points):
-    """Torch or numpy projection: (N, 3) world points -> (pixels (N, 2), depth (N,))."""
-    import torch
-
-    if not isinstance(points, torch.Tensor):
-        return cam.project(points)
-    R = torch.as_tensor(cam.R, dtype=points.dtype)
-    t = torch.as_tensor(cam.t, dtype=points.dtype)
-    K = torch.as_tensor(cam.K, dtype=points.dtype)
-    pc = points @ R.T + t
-    z = pc[..., 2:3].clamp_min(1e-6)
-    uv = (pc @ K.T)[..., :2] / z
-    return uv, pc[..., 2]

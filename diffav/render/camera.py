@@ -61,17 +61,19 @@ class Camera:
         """Horizontal field of view, degrees."""
         return math.degrees(2 * math.atan(self.width / (2 * self.K[0, 0])))
 
-    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Project world points.
+    def project(self, points, min_depth: float | None = None):
+        """Project world points (see :func:`project_points`).
 
         Args:
-            points: (N, 3) metres.
+            points: (..., 3) metres: a numpy array (projected in float64), or a torch tensor
+                (projected in its dtype, differentiably).
+            min_depth: depth the division is clamped to, metres (None: no clamp).
         Returns:
-            pixels (N, 2) in OpenCV pixel coordinates (x, y), and depth (N,) along +z, metres.
+            pixels (..., 2) in OpenCV pixel coordinates (x, y), and depth (...,) along +z, metres.
         """
-        pc = np.asarray(points, np.float64) @ self.R.T + self.t
-        uvw = pc @ self.K.T
-        return uvw[:, :2] / uvw[:, 2:3], pc[:, 2]
+        if isinstance(points, np.ndarray) or not hasattr(points, "new_tensor"):
+            return project_points(np.asarray(points, np.float64), self.K, self.R, self.t, min_depth)
+        return project_points(points, *(points.new_tensor(a) for a in (self.K, self.R, self.t)), min_depth)
 
     def resized(self, width: int, height: int) -> "Camera":
         """The same camera with the image scaled to ``width`` x ``height``."""
@@ -120,6 +122,23 @@ class Camera:
         from diffav.io.jsonfile import read_json
 
         return Camera.from_dict(read_json(path, "camera"), str(path))
+
+
+def project_points(points, K, R, t, min_depth: float | None = None):
+    """The one pinhole projection of diffav, x ~ K (R X + t), for numpy arrays or torch tensors
+    alike (all four of one kind; torch keeps the gradients, e.g. of a fitted R and t).
+
+    Args:
+        points: (..., 3) world points, metres. K: (3, 3) intrinsics (no skew). R: (3, 3), t: (3,)
+            world to camera, OpenCV axes.
+        min_depth: the depth the division is clamped to (None: none), so that points behind or
+            at the camera give large finite pixels instead of inf or a sign flip during a fit.
+    Returns:
+        pixels (..., 2) and depth (...,) along +z, metres (unclamped).
+    """
+    pc = points @ R.T + t
+    z = pc[..., 2:3] if min_depth is None else pc[..., 2:3].clip(min=min_depth)
+    return pc[..., :2] / z * K[[0, 1], [0, 1]] + K[[0, 1], [2, 2]], pc[..., 2]
 
 
 def intrinsics(width: int, height: int, fov_x_deg: float) -> np.ndarray:

@@ -2,7 +2,8 @@
 
 Both directions are point-to-plane under Geman-McClure: scan points to their nearest mesh
 vertex (plane of the mesh's normal), mesh vertices to their nearest scan point (plane of the
-scan's normal, where the two normals agree). Metres throughout.
+scan's normal, where the two normals agree). Metres throughout. The robust loss saturates at 1
+(:func:`~diffav.fit.robust.gmof` with ``scale = 1``): a pair beyond the search bound costs that.
 """
 
 from __future__ import annotations
@@ -10,18 +11,13 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from diffav.core.geometry import uniform_laplacian  # noqa: F401  re-export (photo/refine.py imports it from here)
+from diffav.fit.robust import gmof
 
 # Share of the tangential residual in the surface terms. Scan-to-mesh pairs a scan point with
 # its nearest mesh *vertex*, so a tangential pull would drag vertices towards even spacing
 # (Anny's are denser on the face and hands) and bias pose and shape.
 S2M_TANGENTIAL = 0.0
 M2S_TANGENTIAL = 0.1
-
-
-def geman_mcclure(e2: torch.Tensor, sigma2: float) -> torch.Tensor:
-    """Geman-McClure of squared residuals, scaled so that it is ~e2/sigma2 for small e."""
-    return e2 / (e2 + sigma2)
 
 
 class SurfaceTarget:
@@ -75,7 +71,6 @@ def surface_energy(verts: torch.Tensor, normals: torch.Tensor, target: SurfaceTa
         verts: (V, 3) mesh vertices (with gradients). normals: (V, 3) their unit normals.
         samples: (S, 3) scan points for the scan-to-mesh direction.
         vertex_mask: (V,) bool, vertices that take part in the mesh-to-scan direction.
-        prior_weight: weight of the pose and shape priors against the surface energies.
         inside_weight: weight of residuals that put the mesh inside the scan (clothing over a
             naked body: the body may lie under the scan's surface, not over it); 1 is symmetric.
 
@@ -103,7 +98,7 @@ def surface_energy(verts: torch.Tensor, normals: torch.Tensor, target: SurfaceTa
     # Scan point outside the mesh (along > 0): the mesh is inside the scan there.
     w_s2m = torch.where(along > 0, inside_weight, 1.0)
     # A pair beyond the bound costs what GM saturates to (1).
-    s2m = torch.where(near1, geman_mcclure(e_s2m, s2) * w_s2m, torch.ones_like(e_s2m)).mean()
+    s2m = torch.where(near1, gmof(e_s2m, s2, 1.0) * w_s2m, torch.ones_like(e_s2m)).mean()
     # Mesh -> scan: nearest scan point; only where the normals agree (no body vertex is pulled
     # onto a surface it does not face: mouth interior, hands against hips).
     d, j = target.tree.query(vd, distance_upper_bound=bound)
@@ -118,7 +113,7 @@ def surface_energy(verts: torch.Tensor, normals: torch.Tensor, target: SurfaceTa
     if vertex_mask is not None:
         agree = agree & vertex_mask
     w = agree.float() * torch.where(along2 < 0, inside_weight, 1.0)
-    m2s = (geman_mcclure(e_m2s, s2) * w).sum() / w.sum().clamp_min(1.0)
+    m2s = (gmof(e_m2s, s2, 1.0) * w).sum() / w.sum().clamp_min(1.0)
     with torch.no_grad():
         stats = {"scan_to_mesh": float(e_s2m.clamp_min(0).sqrt()[near1].mean()) if bool(near1.any()) else float("nan"),
                  "mesh_to_scan": float(e_m2s.clamp_min(0).sqrt()[agree].mean()) if bool(agree.any()) else float("nan")}

@@ -1,4 +1,4 @@
-"""Closed forms of the Anny body for the loops of the photo fit and its refinement, which
+"""Closed forms of the Anny body for the loops of the fits (the photo fit and its refinement), which
 evaluate it hundreds of times where a full ``AnnyBody.forward`` (blending and skinning all of
 its ~14 000 vertices, then regressing the keypoints from them) does far more than they need:
 

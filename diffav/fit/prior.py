@@ -1,10 +1,13 @@
-"""A hand-built pose prior for Anny, which ships no learned one.
+"""The pose space of the fits, and a hand-built pose prior for Anny, which ships no learned one.
 
-The registration moves a subset of Anny's bones (:data:`FREE_BONES`: spine, neck, head,
-clavicles, shoulders, arms, wrists, legs and feet; fingers, toes and face stay at rest). Each
-free bone's rotation is expressed as a rotation vector about the axes of the diffav world frame
-in the rest configuration (x to the person's left, y up, z forward), which is what Anny's
-"local-ref" parameterisation carries down the chain: ``pose_anny = C^T w``.
+The fits move a subset of Anny's bones (:data:`FREE_BONES`: spine, neck, head, clavicles,
+shoulders, arms, wrists, legs and feet; fingers, toes and face stay at rest). Each free bone's
+rotation is expressed as a rotation vector about the axes of the diffav world frame in the rest
+configuration (x to the person's left, y up, z forward), which is what Anny's "local-ref"
+parameterisation carries down the chain: ``pose_anny = C^T w``. :class:`PoseSpace` maps those
+rotations (and the global orientation) to the body's full pose; the registration optimises them
+directly, the photo fit through a smaller parameterisation on top
+(:class:`diffav.photo.prior.PhotoSpace`: bone groups and hinge angles).
 
 The prior on those rotation vectors ``w`` has two parts:
 
@@ -60,6 +63,21 @@ SHAPE_MEAN = (0.5, 0.8, 0.5, 0.5, 0.5, 0.5)
 SHAPE_STD = 0.35
 
 
+def elbow_hinge_axis(shoulder: np.ndarray, elbow: np.ndarray, sign: float) -> tuple[np.ndarray, np.ndarray]:
+    """The rest axis an elbow flexes about: perpendicular to the upper arm and the body's
+    forward axis (+Z), signed so that flexion is a positive angle (``sign`` 1 on the left,
+    -1 on the right). Returns (hinge, upper-arm direction), unit (3,) vectors, in the joints' dtype."""
+    d = elbow - shoulder
+    d = d / max(np.linalg.norm(d), 1e-9)
+    hinge = sign * np.cross(d, (0.0, 0.0, 1.0))
+    return hinge / max(np.linalg.norm(hinge), 1e-9), d
+
+
+def range_walls(x: torch.Tensor, lo: float | torch.Tensor, hi: float | torch.Tensor, width: float) -> torch.Tensor:
+    """Soft walls (squared hinge) outside [lo, hi]: ``sum ((relu(lo - x) + relu(x - hi)) / width)^2``."""
+    return ((torch.relu(lo - x) + torch.relu(x - hi)) / width).pow(2).sum()
+
+
 @dataclass
 class PriorTerms:
     """Energies of a pose and shape (dimensionless, summed squares of normalised residuals)."""
@@ -101,10 +119,7 @@ class PoseSpace(torch.nn.Module):
         flex = torch.zeros(len(names), 2)
         has_flex = torch.zeros(len(names), dtype=torch.bool)
         for side, s, (sh, el) in (("L", 1.0, (5, 7)), ("R", -1.0, (6, 8))):
-            d = rest_joints[el] - rest_joints[sh]  # COCO shoulder -> elbow
-            d = d / max(np.linalg.norm(d), 1e-9)
-            hinge = s * np.cross(d, (0.0, 0.0, 1.0))  # flexion is +angle about this axis
-            hinge /= max(np.linalg.norm(hinge), 1e-9)
+            hinge, d = elbow_hinge_axis(rest_joints[sh], rest_joints[el], s)  # COCO shoulder, elbow
             k = names.index(f"lowerarm01.{side}")
             third = np.cross(hinge, d)
             hinge_frames[k] = torch.tensor(np.stack([hinge, d, third]), dtype=torch.float32)
@@ -147,5 +162,5 @@ class PoseSpace(torch.nn.Module):
         # Walls 100x steeper than the Gaussian at one standard deviation.
         limits = 100.0 * ((over / 0.1) ** 2).sum() + 100.0 * ((flex_over / 0.1) ** 2).sum()
         mean = torch.tensor(SHAPE_MEAN, dtype=shape.dtype, device=shape.device)
-        shp = (((shape - mean) / SHAPE_STD) ** 2).sum() + 100.0 * ((torch.relu(-shape) + torch.relu(shape - 1)) / 0.05).pow(2).sum()
+        shp = (((shape - mean) / SHAPE_STD) ** 2).sum() + 100.0 * range_walls(shape, 0.0, 1.0, 0.05)
         return PriorTerms(gauss, limits, shp)

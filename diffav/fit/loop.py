@@ -1,0 +1,81 @@
+"""The one optimiser loop of the fits: gradient steps of a closure, keeping the best state.
+
+Every fit in diffav (the photo fit's stages, its refinement, the scan registration) runs the
+same loop: zero the gradients, evaluate, back-propagate, remember the state the evaluation saw
+if it is the best so far, step, then the schedule and any projection onto the valid set.
+Silhouette losses come from noisy Monte Carlo renders, so their last state need not be their
+best: those callers pass ``snapshot`` and take :attr:`Trace.best`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+
+
+@dataclass
+class Trace:
+    """What :func:`minimise` saw.
+
+    Attributes:
+        values: the value of each iteration (what ``step`` ranked it by), before its step.
+        best_value: the smallest of them (inf when there were none); best_iter: its index (-1).
+        best: ``snapshot()`` taken at that iteration, before its step (None without a snapshot).
+    """
+
+    values: list[float] = field(default_factory=list)
+    best_value: float = float("inf")
+    best_iter: int = -1
+    best: object = None
+
+    @property
+    def first(self) -> float | None:
+        return self.values[0] if self.values else None
+
+    @property
+    def last(self) -> float | None:
+        return self.values[-1] if self.values else None
+
+
+def minimise(opt: torch.optim.Optimizer, iters: int, step: Callable, *, snapshot: Callable | None = None,
+             scheduler=None, after_step: Callable | None = None, progress: Callable | None = None) -> Trace:
+    """``iters`` steps of ``opt`` on ``step``.
+
+    Args:
+        opt: the optimiser, over the leaves ``step`` differentiates.
+        step: ``step(i) -> loss`` or ``(loss, value)``: the scalar to back-propagate, and the
+            float the iteration is ranked and recorded by (default: the loss itself).
+        snapshot: ``() -> state``, called when an iteration's value is the best so far (after
+            its backward, before its step: the state that was evaluated).
+        scheduler: a learning-rate schedule, stepped after each optimiser step.
+        after_step: called after each step and schedule (e.g. clamping parameters to their range).
+        progress: called once per iteration, last.
+    """
+    trace = Trace()
+    for i in range(iters):
+        opt.zero_grad()
+        out = step(i)
+        loss, value = out if isinstance(out, tuple) else (out, None)
+        loss.backward()
+        value = float(loss.detach() if value is None else value)
+        trace.values.append(value)
+        if value < trace.best_value:
+            trace.best_value, trace.best_iter = value, i
+            if snapshot is not None:
+                trace.best = snapshot()
+        opt.step()
+        if scheduler is not None:
+            scheduler.step()
+        if after_step is not None:
+            after_step()
+        if progress is not None:
+            progress()
+    return trace
+
+
+def linear_decay(opt: torch.optim.Optimizer, steps: int, final: float = 0.1):
+    """Every learning rate decays linearly to ``final`` of its start over ``steps``: Adam at a
+    constant rate keeps wandering in the noise of sampled correspondences or renders."""
+    return torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 1.0 - (1.0 - final) * min(i / max(steps - 1, 1), 1.0))

@@ -1,0 +1,151 @@
+"""The fitting core (diffav/fit): the one projection, the robust loss, the terms and the loop
+that keeps the best state. Fast: no body, no renders (tests/test_photo.py and
+tests/test_registration.py run the fits that use them)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+
+def test_one_projection_for_numpy_and_torch():
+    from diffav.render.camera import RigConfig, orbit_camera, project_points
+
+    cam = orbit_camera(0.7, 80, 60, RigConfig(elevation=0.2))
+    pts = np.random.default_rng(0).normal(0.0, 0.4, (20, 3))
+    px, depth = cam.project(pts)
+    # Against x ~ K (R X + t) written out.
+    pc = pts @ cam.R.T + cam.t
+    uvw = pc @ cam.K.T
+    np.testing.assert_allclose(px, uvw[:, :2] / uvw[:, 2:3], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(depth, pc[:, 2], rtol=0, atol=1e-12)
+    # Torch: the same numbers in float64, differentiable, any leading shape.
+    tp = torch.from_numpy(pts).requires_grad_()
+    tpx, tdepth = cam.project(tp.reshape(4, 5, 3))
+    assert tpx.shape == (4, 5, 2) and tdepth.shape == (4, 5)
+    np.testing.assert_allclose(tpx.detach().reshape(20, 2).numpy(), px, rtol=0, atol=1e-9)
+    tpx.sum().backward()
+    assert torch.isfinite(tp.grad).all() and tp.grad.abs().sum() > 0
+    # A fitted camera: R, t tensors with gradients.
+    R = torch.from_numpy(cam.R).requires_grad_()
+    t = torch.from_numpy(cam.t).requires_grad_()
+    p2, _ = project_points(torch.from_numpy(pts), torch.from_numpy(cam.K), R, t)
+    p2.sum().backward()
+    assert R.grad is not None and t.grad is not None
+
+
+def test_min_depth_clamps_points_behind_the_camera():
+    from diffav.render.camera import project_points
+
+    K, R = np.array([[100.0, 0, 10], [0, 100.0, 20], [0, 0, 1]]), np.eye(3)
+    behind = np.array([[0.1, 0.2, -1.0], [0.1, 0.2, 0.0]])
+    px, depth = project_points(behind, K, R, np.zeros(3), min_depth=1e-3)
+    assert np.isfinite(px).all() and (px[:, 0] > 10).all()  # no sign flip: x > 0 stays right of cx
+    np.testing.assert_array_equal(depth, [-1.0, 0.0])  # the depth itself is not clamped
+    with np.errstate(divide="ignore"):
+        assert not np.isfinite(project_points(behind, K, R, np.zeros(3))[0][1]).all()
+
+
+def test_gmof_scalings():
+    from diffav.fit.robust import gmof
+
+    sq = torch.tensor([0.0, 1e-6, 1.0, 1e6])
+    s2 = 0.01
+    classic = gmof(sq, s2, s2)  # ~ sq near 0, bounded by sigma^2
+    unit = gmof(sq, s2, 1.0)  # ~ sq / sigma^2 near 0, bounded by 1
+    assert classic[0] == 0 and unit[0] == 0
+    assert classic[1] == pytest.approx(1e-6, rel=1e-3) and unit[1] == pytest.approx(1e-4, rel=1e-3)
+    assert classic[-1] <= s2 and classic[-1] == pytest.approx(s2, rel=1e-6)
+    assert unit[-1] <= 1.0 and unit[-1] == pytest.approx(1.0, rel=1e-6)
+    torch.testing.assert_close(classic, s2 * unit)
+
+
+def test_keypoint_and_laplacian_terms():
+    from diffav.core.geometry import uniform_laplacian
+    from diffav.fit.terms import keypoint_energy, laplacian_energy
+
+    px = torch.tensor([[10.0, 10.0], [20.0, 0.0], [0.0, 0.0]])
+    target = torch.tensor([[10.0, 12.0], [20.0, 0.0], [500.0, 0.0]])
+    conf = torch.tensor([1.0, 1.0, 0.0])
+    # Residual 2 px over a norm of 10: 0.04, its GM with sigma^2 = 0.04 and scale 1 is 0.5; the
+    # exact joint adds 0 and the unconfident outlier nothing.
+    e = keypoint_energy(px, target, conf, 0.04, 1.0, norm=10.0)
+    assert float(e) == pytest.approx(0.5)
+    assert float(keypoint_energy(px / 10, target / 10, conf, 0.04, 1.0)) == pytest.approx(0.5)
+    # A rigid shift has no Laplacian; a bump does.
+    faces = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 1]])
+    L = uniform_laplacian(faces, 5).to(torch.float64)
+    assert float(laplacian_energy(L, torch.ones(5, 3, dtype=torch.float64) * 0.3, 0.01)) == pytest.approx(0.0, abs=1e-9)
+    bump = torch.zeros(5, 1, dtype=torch.float64)
+    bump[0] = 0.01
+    assert float(laplacian_energy(L, bump, 0.01)) > 0.1
+
+
+def test_minimise_keeps_the_best_state_of_a_noisy_objective():
+    from diffav.fit.loop import linear_decay, minimise
+
+    torch.manual_seed(0)
+    x = torch.tensor([3.0], requires_grad=True)
+    opt = torch.optim.Adam([x], lr=0.3)
+    noise = torch.randn(60) * 0.5
+    seen = []
+
+    def step(i):
+        loss = (x - 1.0).pow(2).sum()
+        seen.append(float(x.detach()))
+        return loss, float(loss.detach()) + float(noise[i])  # ranked by a noisy reading
+
+    trace = minimise(opt, 60, step, snapshot=lambda: x.detach().clone(), scheduler=linear_decay(opt, 60),
+                     after_step=lambda: x.data.clamp_(max=2.5))
+    assert len(trace.values) == 60 and trace.first == trace.values[0] and trace.last == trace.values[-1]
+    assert trace.best_value == min(trace.values) and trace.values[trace.best_iter] == trace.best_value
+    # The snapshot is the state that iteration evaluated (before its step), not the one after.
+    assert float(trace.best) == seen[trace.best_iter]
+    assert seen[1] <= 2.5  # after_step ran after the first step
+    assert opt.param_groups[0]["lr"] == pytest.approx(0.03, rel=1e-6)  # the decay reached a tenth
+    # No iterations: nothing was evaluated.
+    empty = minimise(opt, 0, step, snapshot=lambda: 1)
+    assert empty.values == [] and empty.best is None and empty.first is None
+
+
+def test_silhouette_view_keeps_square_pixels():
+    from diffav.fit.terms import silhouette_view
+    from diffav.render.camera import Camera
+
+    mask = np.zeros((300, 200), bool)
+    mask[50:250, 60:140] = True
+    cam = Camera([[400.0, 0, 99.5], [0, 400.0, 149.5], [0, 0, 1]], np.eye(3), np.zeros(3), 200, 300)
+    small, m = silhouette_view(mask, cam, 128)
+    assert m.shape == (128, 85) and (small.width, small.height) == (85, 128)
+    assert small.K[0, 0] == small.K[1, 1] and m.dtype == np.float32
+    assert m.sum() == pytest.approx(mask.sum() * (128 / 300) ** 2, rel=0.03)
+    same, m2 = silhouette_view(mask, cam, 1024, upscale=False)
+    assert m2.shape == mask.shape and (m2 == mask).all() and same is not cam
+
+
+def test_photo_parameters_map_through_the_one_pose_space(body):
+    """The photo fit's bone groups and hinges are a parameterisation of the fits' one PoseSpace:
+    its pose is that space's full pose of its free-bone rotations (round trip exact), and bones
+    outside the free set stay at rest."""
+    from diffav.photo.prior import FitState, PhotoSpace
+
+    space = PhotoSpace(body)
+    torch.manual_seed(0)
+    st = FitState.initial(body.shape_dim, 0.4, dtype=body.dtype)
+    for t in st.__dict__.values():
+        t.data += torch.randn_like(t) * 0.2
+    pose = space.pose(st)
+    assert pose.shape == (1, body.num_joints, 3)
+    free = space.bones.free_from_pose(pose)
+    torch.testing.assert_close(space.bones.full_pose(free, pose[0, 0]), pose, rtol=0, atol=1e-7)
+    others = torch.ones(body.num_joints, dtype=torch.bool)
+    others[space.bones.bone_index] = False
+    others[0] = False  # the root carries the global orientation
+    assert others.any() and pose[0, others].abs().max() == 0
+    # The registration's prior of the same rotations is finite and grows with a broken knee.
+    p0 = space.bones.prior(free, space.shape(st)[0]).total
+    knee = space.bones.names.index("lowerleg01.L")
+    bent = free.clone()
+    bent[knee, 0] = -1.0  # bent forwards: against the hinge
+    assert torch.isfinite(p0) and space.bones.prior(bent, space.shape(st)[0]).total > p0 + 100
