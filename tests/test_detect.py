@@ -43,3 +43,36 @@ def test_keypoints_do_not_depend_on_the_segmentation_head():
     assert with_mask.found and with_mask.mask.sum() > 1000
     assert not without.mask.any() and not without.probability.any()
     np.testing.assert_array_equal(without.keypoints, with_mask.keypoints)
+
+
+def test_evidence_lets_the_load_run_beside_mediapipe(tmp_path):
+    """gather_evidence calls ``during`` once, on the calling thread, while MediaPipe detects (and
+    once without MediaPipe); a bad user file fails before it; the evidence is the same."""
+    import threading
+
+    import pytest
+
+    from diffav.errors import InputError
+    from diffav.photo.inputs import load_photo
+    from diffav.photo.pipeline import PhotoAvatarConfig, gather_evidence
+
+    path = ROOT / "tests" / "data" / "ryota.png"
+    photo = load_photo(str(path), 384)
+    cfg = PhotoAvatarConfig(photo=str(path))
+    calls = []
+
+    def during():
+        calls.append(threading.current_thread() is threading.main_thread())
+        calls.append(any(t.name.startswith("diffav-mediapipe") for t in threading.enumerate()))
+
+    ev = gather_evidence(photo, cfg, during)
+    assert calls == [True, True]
+    plain = gather_evidence(photo, cfg)
+    np.testing.assert_array_equal(ev.keypoints, plain.keypoints)
+    np.testing.assert_array_equal(ev.mask, plain.mask)
+    assert ev.sources == plain.sources == {"keypoints": "mediapipe", "mask": "mediapipe"}
+
+    calls.clear()
+    with pytest.raises(InputError, match="not_there"):
+        gather_evidence(photo, PhotoAvatarConfig(photo=str(path), labels=str(tmp_path / "not_there.png")), during)
+    assert calls == []

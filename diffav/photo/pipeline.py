@@ -168,9 +168,16 @@ class Stages:
 # ------------------------------------------------------------------------------ stages
 
 
-def gather_evidence(photo, cfg: PhotoAvatarConfig):
+def gather_evidence(photo, cfg: PhotoAvatarConfig, during=None):
     """Mask, keypoints and labels: the user's files first, the photo's alpha next, MediaPipe
-    for whatever is still missing."""
+    for whatever is still missing.
+
+    Args:
+        during: called (no arguments, on this thread) once the user's files are read, while
+            MediaPipe runs on a second thread (its graph releases the GIL): the avatar job
+            loads the body and the models then, mostly imports on one core, and so hides most
+            of the detection. Its errors come first; then MediaPipe's ("no person found").
+    """
     from diffav.photo.detect import detect_person, mediapipe_available
     from diffav.photo.inputs import (
         PersonEvidence,
@@ -192,30 +199,38 @@ def gather_evidence(photo, cfg: PhotoAvatarConfig):
         kp, w = load_keypoints(cfg.keypoints, photo)
         warnings += w
         sources["keypoints"] = "user"
+    labels = None
+    if cfg.labels:
+        labels, sources["labels"] = load_labels(cfg.labels, photo), "user"
+    during = during or (lambda: None)
     if mask is None or kp is None:
         need = " and ".join(n for n, v in (("a person mask", mask), ("keypoints", kp)) if v is None)
-        if not mediapipe_available():
+        if not mediapipe_available():  # also imports MediaPipe here: the second thread imports nothing
             from diffav.errors import MissingDependencyError
 
             raise MissingDependencyError(
                 f"{photo.path}: finding {need} needs MediaPipe: pip install 'diffav[photo]' (mediapipe==0.10.14), "
                 f"or give --mask and --keypoints"
             )
-        det = detect_person(photo.srgb8, need, mask=mask is None)
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="diffav-mediapipe") as pool:
+            found = pool.submit(detect_person, photo.srgb8, need, mask=mask is None)
+            during()
+            det = found.result()
         if not det.found and kp is None:
             raise InputError(f"{photo.path}: no person found (MediaPipe found no body in the photo)")
         if kp is None:
             kp, sources["keypoints"] = det.keypoints, "mediapipe"
         if mask is None:
             mask, sources["mask"] = det.mask, "mediapipe"
+    else:
+        during()
     mask, w = largest_person(mask, kp, photo.scale)
     warnings += w
     cut = check_person(mask, kp, photo)
     if cut:
         warnings.append(f"{photo.path}: the person is cut off by the frame ({', '.join(cut)}); going on, the missing parts come from the completion")
-    labels = None
-    if cfg.labels:
-        labels, sources["labels"] = load_labels(cfg.labels, photo), "user"
     for w in warnings:
         log.warning("%s", w)
     return PersonEvidence(mask, kp, labels, sources, warnings, cut)
@@ -448,13 +463,21 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
     timings: dict[str, float] = {}
     try:
         photo = st.run("inputs", load_photo, cfg.photo, cfg.max_side)
-        evidence = st.run("detect", gather_evidence, photo, cfg)
-        t0 = time.perf_counter()
-        diffav.set_backend()
-        body = default_body()
-        if completer is None:
-            completer = Completer.load(Path(cfg.models) if cfg.models else shipped_models_dir())
-        timings["load"] = round(time.perf_counter() - t0, 3)
+        body = None
+
+        def load():
+            nonlocal body, completer
+            t0 = time.perf_counter()
+            diffav.set_backend()
+            body = default_body()
+            if completer is None:
+                completer = Completer.load(Path(cfg.models) if cfg.models else shipped_models_dir())
+            timings["load"] = round(time.perf_counter() - t0, 3)
+
+        # The load runs while MediaPipe detects (see gather_evidence): "detect" is the time the
+        # detection adds to the job beyond the load.
+        evidence = st.run("detect", gather_evidence, photo, cfg, load)
+        st.seconds["detect"] = round(max(0.0, st.seconds["detect"] - timings["load"]), 3)
         out = ensure_writable_dir(cfg.out)
         K, focal = intrinsics_for(photo, cfg)
         fcfg = fit_config or FitConfig(keypoint_iters=cfg.keypoint_iters, silhouette_iters=cfg.silhouette_iters,
