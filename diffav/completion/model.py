@@ -155,16 +155,21 @@ class Completer:
         return cls(*(StageModel.load(folder / f"{s}.safetensors", s) for s in STAGES), ctx=ctx)
 
     @torch.no_grad()
-    def complete_batch(self, partial_texture, visibility, partial_segmentation, source: str = "") -> dict[str, torch.Tensor]:
+    def complete_batch(self, partial_texture, visibility, partial_segmentation, source: str = "",
+                       displacement: bool = True) -> dict[str, torch.Tensor]:
         """Batched completion: partial_texture (B, 3, R, R) in [0, 1], visibility (B, 1, R, R),
         partial_segmentation (B, R, R) int64 -> texture (B, 3, R, R), segmentation (B, R, R),
-        segmentation_colors (B, 3, R, R), displacement (B, 3, R, R) metres."""
+        segmentation_colors (B, 3, R, R), displacement (B, 3, R, R) metres (None when
+        ``displacement`` is False: a caller that changes the segmentation runs the displacement
+        network itself, through :meth:`with_maps`; it is a quarter of the three networks' time)."""
         ctx = self.ctx
         tex = check_texture(partial_texture, ctx, source)
         vis = check_visibility(visibility, ctx, source)
         seg = check_labels(partial_segmentation, ctx, source)
         out = decode_output("texture", self.models["texture"].run(texture_input(tex, vis, ctx)), ctx)
         out.update(decode_output("segmentation", self.models["segmentation"].run(segmentation_input(seg, vis, ctx)), ctx))
+        if not displacement:
+            return {**out, "displacement": None}
         out.update(decode_output("displacement", self.models["displacement"].run(displacement_input(out["segmentation"], ctx)), ctx))
         return out
 
@@ -180,10 +185,11 @@ class Completer:
         out.update(decode_output("displacement", self.models["displacement"].run(displacement_input(seg, ctx)), ctx))
         return Completion(**{k: v[0] for k, v in out.items()}, photo_gain=photo_gain)
 
-    def complete(self, partial_texture, visibility, partial_segmentation, source: str = "") -> Completion:
-        """One subject: partial_texture (3, R, R), visibility (R, R) or (1, R, R), labels (R, R)."""
-        out = self.complete_batch(partial_texture, visibility, partial_segmentation, source)
-        return Completion(**{k: v[0] for k, v in out.items()})
+    def complete(self, partial_texture, visibility, partial_segmentation, source: str = "", displacement: bool = True) -> Completion:
+        """One subject: partial_texture (3, R, R), visibility (R, R) or (1, R, R), labels (R, R);
+        ``displacement``: see :meth:`complete_batch`."""
+        out = self.complete_batch(partial_texture, visibility, partial_segmentation, source, displacement)
+        return Completion(**{k: None if v is None else v[0] for k, v in out.items()})
 
 
 def numpy_hwc(x: torch.Tensor) -> np.ndarray:

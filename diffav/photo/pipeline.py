@@ -285,7 +285,8 @@ def complete_maps(completer, partial, method: str = "model"):
         from diffav.completion.guided import guided_completion
         from diffav.completion.model import numpy_hwc
 
-        net = completer.complete(tex, vis, seg, source="photo")
+        # Its displacement comes from the guided labels (with_maps), not from the networks'.
+        net = completer.complete(tex, vis, seg, source="photo", displacement=False)
         t, s, gain = guided_completion(numpy_hwc(net.texture), net.segmentation.numpy(), partial.texture, partial.segmentation,
                                        partial.visibility, completer.ctx)
         return completer.with_maps(torch.from_numpy(t).permute(2, 0, 1).contiguous(), torch.from_numpy(s), photo_gain=gain)
@@ -295,7 +296,7 @@ def complete_maps(completer, partial, method: str = "model"):
     # The prior is built on the networks' segmentation (that is its design); the other
     # baselines fill the labels their own way, as in `diffav eval completion`, so the networks
     # do not run for them (the displacement network runs in with_maps).
-    given = completer.complete(tex, vis, seg, source="photo").segmentation.numpy() if name == "prior" else None
+    given = completer.complete(tex, vis, seg, source="photo", displacement=False).segmentation.numpy() if name == "prior" else None
     t, s = complete_with(name, tex.numpy(), partial.visibility, partial.segmentation, completer.ctx, segmentation=given)
     return completer.with_maps(torch.from_numpy(np.clip(t, 0, 1).astype(np.float32)), torch.from_numpy(s))
 
