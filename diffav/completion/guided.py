@@ -61,12 +61,11 @@ texels U (in CIELAB, against the photo's seen texels S of L):
   match them to).
 
 What the prior may copy (:func:`copy_sources`): not a front-only chest print (or the shirt an
-open jacket shows), not the texels within :attr:`GuideConfig.edge_texels` of the seen region's
-edge (grazing views, darkened by the falloff of the light and blended with the backdrop: copied to
-the whole back they made it darker than the front), not skin, face or hair texels far in colour
-from their label's median (a cuff, a strand of hair on the forehead). Measured on the tuning
-seed 30 and on ryota.png (worst-label consistency ΔE, spread); see /work/notes/final-11-worst.md
-and BENCHMARKS.md for the held-out seed 31.
+open jacket shows: both were mirrored onto the back), not skin or face texels far in colour from
+their label's median (a cuff, a hood's collar, hair on the forehead); and when the photo labelled
+no hair, the top of the head colours it (:func:`hair_from_top_of_head`). Tuned on seed 30 only
+(12 subjects) with ryota.png looked at as the one real photo; the held-out seed 31 in
+BENCHMARKS.md.
 
 Seen texels keep the photo's colours exactly.
 """
@@ -100,10 +99,17 @@ class GuideConfig:
     limb_mirror: rule 2 on (off: the network's limb labels).
     print_delta_e, print_width, print_repeat, print_max_share: what counts as a chest print, see
         :func:`copy_sources`; print_max_share < 0 turns the test off.
-    outlier_delta_e: skin, face and hair texels this far from their label's median are not copied.
-    edge_texels: seen texels this close (texels) to the unseen are not copied; 0 copies them.
-    pooled_gains: label pairs that share one exposure gain (skin and face: one material; alone,
-        the face's gain fell to the limit 0.5 on ryota.png, the skin's stayed at 0.9).
+    outlier_delta_e, outlier_labels: texels of these labels this far from their label's median
+        are not copied. Hair is not among them by default: on the tuning seed 30 it took the
+        back of the head further from the seen hair (subject 6, white hair: 10.2 -> 15.2 ΔE;
+        subject 0: 3.9 -> 8.6).
+    edge_texels: seen texels this close (texels) to the unseen are not copied; 0 (the default)
+        copies them. 2 took ryota.png's hoodie back from 7.6 to 2.8 ΔE, but on seed 30
+        (subjects 0-3, 6-8) raised the mean ΔE00 against the truth from 8.88 to 9.64 and
+        subject 6's hair to 21.4 ΔE.
+    pooled_gains: label pairs that share one exposure gain, e.g. (("skin", "face"),): on
+        ryota.png the face's own gain falls to the limit 0.5 while the skin's is 0.9; on seed 30
+        pooling lost 0.1-1.3 ΔE00 (subjects 0-1), so by default each label has its own.
     top_of_head: percent of the head's height whose seen texels colour the hair when the photo
         saw none (:func:`hair_from_top_of_head`).
     exposure: "label-unseen" (a grey gain per garment label that takes the photo's seen texels of
@@ -128,9 +134,10 @@ class GuideConfig:
     print_repeat: float = 0.2
     print_max_share: float = 0.35
     outlier_delta_e: float = 15.0
+    outlier_labels: tuple = ("skin", "face")
     top_of_head: float = 20.0
-    edge_texels: float = 2.0
-    pooled_gains: tuple = (("skin", "face"),)
+    edge_texels: float = 0.0
+    pooled_gains: tuple = ()
 
 
 # The exposure gain is held to this range (a photo 3x under- or 2x over-exposed at most).
@@ -300,11 +307,12 @@ def copy_sources(partial_lab, seen, labels, ctx: UVContext, cfg: GuideConfig, po
       the shirt an open jacket shows, nowhere else). All prints together may cover at most
       :attr:`GuideConfig.print_max_share` of the garment's seen texels; they are left out, grown by
       one texel (the print's soft edge).
-    - **The seen region's edge**: texels within :attr:`GuideConfig.edge_texels` of an unseen
-      layout texel, for each label that keeps ``min_seen`` texels without them.
-    - **Skin, face, hair**: seen texels more than :attr:`GuideConfig.outlier_delta_e` from their
-      label's median (lightness at half weight: a shadow keeps the skin's hue), so that the back
-      of the neck and the hands take the skin's colour and the back of the head the hair's.
+    - **The seen region's edge** (off by default): texels within :attr:`GuideConfig.edge_texels`
+      of an unseen layout texel, for each label that keeps ``min_seen`` texels without them.
+    - **Skin and face** (:attr:`GuideConfig.outlier_labels`): seen texels more than
+      :attr:`GuideConfig.outlier_delta_e` from their label's median (lightness at half weight: a
+      shadow keeps the skin's hue), so that the back of the neck and the hands take the skin's
+      colour.
 
     partial_lab (R, R, 3) CIELAB of the photo's colours; seen (R, R) bool; labels (R, R) int;
     positions (R, R, 3) rest-pose texel points (None: the default body's)."""
@@ -353,7 +361,7 @@ def copy_sources(partial_lab, seen, labels, ctx: UVContext, cfg: GuideConfig, po
             keep &= ~(ndimage.binary_dilation(np.any(prints, axis=0), structure=np.ones((3, 3))) & up)
         if details is not None:
             details["print"] = {"parts": checked, "prints": len(prints), "share": share, "left_out": int((up & ~keep).sum())}
-    for name in ("skin", "face", "hair"):
+    for name in cfg.outlier_labels:
         sk = seen & (seg == GARMENT_LABELS.index(name))
         if sk.sum() < cfg.min_seen:
             continue
