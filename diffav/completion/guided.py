@@ -376,8 +376,8 @@ def copy_sources(partial_lab, seen, labels, ctx: UVContext, cfg: GuideConfig, po
 
 
 def hair_from_top_of_head(labels, seen, sources, ctx: UVContext, cfg: GuideConfig, positions=None) -> np.ndarray:
-    """(R, R) labels for the structural prior: when the photo gave the hair label too few texels
-    to copy (a blond or grey head the parser called skin or face, a buzz cut, a bald head) while
+    """(R, R) labels for the structural prior: when the photo labelled fewer than ``min_seen``
+    texels hair (a blond or grey head the parser called skin or face, a buzz cut, a bald head) while
     the completion has hair to fill, the seen texels of the top of the head (the highest
     :attr:`GuideConfig.top_of_head` percent of the head, rest pose) count as hair, whatever their
     label: the back of the head then takes the colour the photo shows on top of it (skin on a
@@ -387,7 +387,7 @@ def hair_from_top_of_head(labels, seen, sources, ctx: UVContext, cfg: GuideConfi
     hair = GARMENT_LABELS.index("hair")
     seg = np.asarray(labels)
     seen = np.asarray(seen, bool) & ctx.layout
-    if (np.asarray(sources, bool) & (seg == hair)).sum() >= cfg.min_seen or not (ctx.layout & ~seen & (seg == hair)).any():
+    if (seen & (seg == hair)).sum() >= cfg.min_seen or not (ctx.layout & ~seen & (seg == hair)).any():
         return seg
     if positions is None:
         from diffav.completion.prior import body_texel_positions
