@@ -375,7 +375,7 @@ def copy_sources(partial_lab, seen, labels, ctx: UVContext, cfg: GuideConfig, po
     return keep
 
 
-def hair_from_top_of_head(labels, seen, sources, ctx: UVContext, cfg: GuideConfig, positions=None) -> np.ndarray:
+def hair_from_top_of_head(labels, seen, ctx: UVContext, cfg: GuideConfig, positions=None) -> np.ndarray:
     """(R, R) labels for the structural prior: when the photo labelled fewer than ``min_seen``
     texels hair (a blond or grey head the parser called skin or face, a buzz cut, a bald head) while
     the completion has hair to fill, the seen texels of the top of the head (the highest
@@ -437,7 +437,7 @@ def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContex
     seg = np.asarray(labels).astype(np.int64)
     L_part = rgb2lab(part.astype(np.float64))
     sources = copy_sources(L_part, seen, seg, ctx, cfg, details=details)
-    prior_seg = hair_from_top_of_head(seg, seen, sources, ctx, cfg)
+    prior_seg = hair_from_top_of_head(seg, seen, ctx, cfg)
     sources = sources | (prior_seg != seg)
     prior = structural_prior(part, seen, prior_seg, ctx.mirror, ctx.layout, sources=sources)
     L_net, L_prior = (rgb2lab(x.astype(np.float64)) for x in (net, prior))
