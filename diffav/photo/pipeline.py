@@ -504,10 +504,14 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
         outputs = st.run("export", write_outputs, out, avatar, completion, partial, fit_record(body, photo, fit, evidence, focal))
         from diffav.photo.animate import AvatarFilm, animations
 
-        # One scene of the avatar for the turntable and the report's novel views (same size and
-        # spp): a second build cost about as much as two of its frames.
-        film = AvatarFilm(avatar, cfg.turntable_res, cfg.spp) if cfg.views > 0 and report else None
-        outputs.update(st.run("animations", animations, out, body, avatar, cfg, film))
+        def animate():
+            # One scene of the avatar for the turntable and the report's novel views (same size
+            # and spp): a second build cost about as much as one of their frames.
+            film = AvatarFilm(avatar, cfg.turntable_res, cfg.spp) if cfg.views > 0 and report else None
+            return animations(out, body, avatar, cfg, film), film
+
+        paths, film = st.run("animations", animate)
+        outputs.update(paths)
         timings.update(st.seconds)
         from diffav.photo.report import build_report, write_report
 
