@@ -124,6 +124,32 @@ def test_silhouette_view_keeps_square_pixels():
     assert m2.shape == mask.shape and (m2 == mask).all() and same is not cam
 
 
+def test_torch_threads_restores_the_count():
+    """The fits' one-thread block sets torch's thread count inside and restores it after, also
+    when the block raises; None leaves it alone."""
+    from diffav.fit.loop import torch_threads
+
+    before = torch.get_num_threads()
+    with torch_threads(None):
+        assert torch.get_num_threads() == before
+    with pytest.raises(RuntimeError):
+        with torch_threads(1):
+            assert torch.get_num_threads() == 1
+            raise RuntimeError("inside")
+    assert torch.get_num_threads() == before
+
+
+def test_silhouette_window_sizes_are_few_and_cover_the_box():
+    """The fit's silhouette window: grown to a multiple of the quantum (Dr.Jit compiles per
+    film size) or the whole side, always inside the image and around the box it was given."""
+    from diffav.photo.fit import _quantised
+
+    for lo, hi, n, q in [(33, 125, 160, 20), (0, 7, 160, 20), (150, 160, 160, 20), (3, 157, 160, 20), (10, 90, 100, 30)]:
+        a, b = _quantised(lo, hi, n, q)
+        assert 0 <= a <= lo and hi <= b <= n
+        assert (b - a) % q == 0 or (b - a) == n
+
+
 def test_photo_parameters_map_through_the_one_pose_space(body):
     """The photo fit's bone groups and hinges are a parameterisation of the fits' one PoseSpace:
     its pose is that space's full pose of its free-bone rotations (round trip exact), and bones

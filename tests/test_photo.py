@@ -218,7 +218,7 @@ def test_closed_form_body_terms_match_the_full_forward(body):
     (:mod:`diffav.fit.skinning`) give what ``AnnyBody.forward`` gives, to float rounding, with
     the gradients the fit follows (a random pose and body: a wrong bone, weight or frame would be
     off by centimetres)."""
-    from diffav.fit.skinning import KeypointModel, offset_directions
+    from diffav.fit.skinning import KeypointModel, offset_directions, posed_vertices
     from diffav.photo.prior import PhotoSpace
 
     g = torch.Generator().manual_seed(4)
@@ -231,6 +231,19 @@ def test_closed_form_body_terms_match_the_full_forward(body):
     gp_full, gs_full = torch.autograd.grad((full * w).sum(), (pose, shape))
     gp, gs = torch.autograd.grad((mine * w).sum(), (pose, shape))
     assert torch.allclose(gp, gp_full, atol=1e-5, rtol=1e-4) and torch.allclose(gs, gs_full, atol=1e-5, rtol=1e-4)
+
+    # One skinning for the silhouette loops: the clothed vertices exactly, the keypoints from
+    # the same bone transforms, and the gradients of both.
+    off = (torch.randn(1, body.num_vertices, 3, generator=g) * 0.01).requires_grad_(True)
+    ref = body(pose=pose, shape=shape, offsets=off)
+    v, j = KeypointModel(body).with_vertices(pose, shape, off)
+    assert float((ref.vertices - v).abs().max()) < 1e-6 and float((ref.joints - j).abs().max()) < 2e-6
+    assert float((posed_vertices(body, pose, shape, off) - v).abs().max()) == 0
+    wv = torch.randn(v.shape, generator=g)
+    want = torch.autograd.grad((ref.vertices * wv).sum() + (ref.joints * w).sum(), (pose, shape, off))
+    got = torch.autograd.grad((v * wv).sum() + (j * w).sum(), (pose, shape, off))
+    for a, b in zip(want, got):
+        assert torch.allclose(a, b, atol=1e-4, rtol=1e-4)
 
     normals = PhotoSpace(body).rest_normals
     off0 = torch.randn(1, body.num_vertices, 3, generator=g) * 0.01

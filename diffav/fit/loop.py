@@ -9,6 +9,7 @@ best: those callers pass ``snapshot`` and take :attr:`Trace.best`.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -79,3 +80,21 @@ def linear_decay(opt: torch.optim.Optimizer, steps: int, final: float = 0.1):
     """Every learning rate decays linearly to ``final`` of its start over ``steps``: Adam at a
     constant rate keeps wandering in the noise of sampled correspondences or renders."""
     return torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 1.0 - (1.0 - final) * min(i / max(steps - 1, 1), 1.0))
+
+
+@contextlib.contextmanager
+def torch_threads(n: int | None):
+    """Torch on ``n`` intra-op threads inside the block (None: leave it), restored after.
+
+    The fits' tensors are small (23 keypoints, a 14 000-vertex body, a few hundred parameters),
+    so an iteration is hundreds of small ops: on a 2-core machine torch's second thread costs
+    more in hand-offs than it gains, and its workers spin while Dr.Jit renders on the same cores.
+    Measured on 2 loaded cores: the keypoint model's forward and backward 205 -> 39 ms, the
+    body's (with offsets) 0.16-0.41 -> 0.11 s."""
+    before = torch.get_num_threads()
+    if n is not None:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

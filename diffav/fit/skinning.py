@@ -76,31 +76,70 @@ class KeypointModel:
             poses[:, 0, :3, :3] = torch.eye(3, device=poses.device, dtype=poses.dtype)
         return poses
 
+    def _joints(self, T: torch.Tensor, coeffs: torch.Tensor) -> torch.Tensor:
+        """(B, K, 3) local keypoints of bone transforms T (B, J, 4, 4) and coefficients (B, C)."""
+        A = self.A0 + torch.einsum("bc,ckjd->bkjd", coeffs, self.Ac)  # (B, K, J, 3)
+        return torch.einsum("bjrd,bkjd->bkr", T[..., :3, :3], A) + torch.einsum("bjr,kj->bkr", T[..., :3, 3], self.a)
+
     def local_joints(self, pose: torch.Tensor, shape: torch.Tensor) -> torch.Tensor:
         """(B, K, 3) keypoints in Anny's axes before the global orientation (which does not
         move them relative to each other): pose (B, J, 3), shape (B, 6) phenotypes."""
-        m, body = self.body._anny, self.body
-        B = pose.shape[0]
-        coeffs = m._get_phenotype_blendshape_coefficients(
-            shape,
-            torch.zeros(B, len(m.local_change_labels), dtype=body.dtype, device=shape.device),
-            torch.zeros(B, len(m.facial_action_labels), dtype=body.dtype, device=shape.device),
-        )
-        T, _ = m.get_bone_transforms(body._deltas(pose), self.rest_bone_poses(coeffs).expand(B, -1, 4, 4))
-        A = self.A0 + torch.einsum("bc,ckjd->bkjd", coeffs, self.Ac)  # (B, K, J, 3)
-        return torch.einsum("bjrd,bkjd->bkr", T[..., :3, :3], A) + torch.einsum("bjr,kj->bkr", T[..., :3, 3], self.a)
+        coeffs = phenotype_coeffs(self.body, shape)
+        T, _ = self.body._anny.get_bone_transforms(self.body._deltas(pose), self.rest_bone_poses(coeffs).expand(pose.shape[0], -1, 4, 4))
+        return self._joints(T, coeffs)
+
+    def with_vertices(self, pose: torch.Tensor, shape: torch.Tensor, offsets: torch.Tensor | None = None):
+        """``body(pose, shape, offsets)``'s (B, V, 3) vertices and (B, K, 3) keypoints, world frame,
+        with one skinning (see :func:`posed_vertices`): the keypoints come from the bone
+        transforms the skinning used."""
+        vertices, T, coeffs = _posed(self.body, pose, shape, offsets)
+        return vertices, self._joints(T, coeffs) @ _global_rot(self.body, pose[:, 0]).transpose(1, 2)
 
     def orient(self, local: torch.Tensor, root: torch.Tensor) -> torch.Tensor:
         """(B, K, 3) world keypoints of :meth:`local_joints` under the world global orientation
         ``root`` (B, 3), as ``AnnyBody.forward`` applies it."""
-        import roma
-
-        global_rot = roma.rotvec_to_rotmat(root) @ self.body.anny_to_world
-        return local @ global_rot.transpose(1, 2)
+        return local @ _global_rot(self.body, root).transpose(1, 2)
 
     def __call__(self, pose: torch.Tensor, shape: torch.Tensor) -> torch.Tensor:
         """(B, K, 3) world keypoints: ``body(pose=pose, shape=shape).joints``."""
         return self.orient(self.local_joints(pose, shape), pose[:, 0])
+
+
+def phenotype_coeffs(body, shape: torch.Tensor) -> torch.Tensor:
+    """(B, C) Anny's blend coefficients of phenotypes (B, 6) (no local changes, no face), as
+    ``AnnyBody.rest_model`` computes them."""
+    m = body._anny
+    B = shape.shape[0]
+    return m._get_phenotype_blendshape_coefficients(
+        shape,
+        torch.zeros(B, len(m.local_change_labels), dtype=body.dtype, device=shape.device),
+        torch.zeros(B, len(m.facial_action_labels), dtype=body.dtype, device=shape.device),
+    )
+
+
+def _global_rot(body, root: torch.Tensor) -> torch.Tensor:
+    """(B, 3, 3) Anny axes -> world, then the global orientation ``root`` (B, 3)."""
+    import roma
+
+    return roma.rotvec_to_rotmat(root) @ body.anny_to_world
+
+
+def _posed(body, pose: torch.Tensor, shape: torch.Tensor, offsets: torch.Tensor | None):
+    """(vertices (B, V, 3) world, bone transforms (B, J, 4, 4), coefficients (B, C)) of
+    :func:`posed_vertices`."""
+    m = body._anny
+    coeffs = phenotype_coeffs(body, shape)
+    rest = m.get_rest_model(coeffs)
+    T, _ = m.get_bone_transforms(body._deltas(pose), rest["rest_bone_poses"].expand(pose.shape[0], -1, 4, 4))
+    rest_v = rest["rest_vertices"] if offsets is None else rest["rest_vertices"] + offsets @ body.anny_to_world  # world -> Anny: C^T
+    return m.get_skinned_vertices(rest_v, T) @ _global_rot(body, pose[:, 0]).transpose(1, 2), T, coeffs
+
+
+def posed_vertices(body, pose: torch.Tensor, shape: torch.Tensor, offsets: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, V, 3) world ``body(pose, shape, offsets).vertices`` (pose (B, J, 3), shape (B, 6),
+    offsets (B, V, 3) world or None) with one skinning: ``AnnyBody.forward`` also skins the bare
+    body, only to regress the keypoints from it."""
+    return _posed(body, pose, shape, offsets)[0]
 
 
 def offset_directions(body, pose: torch.Tensor, shape: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from diffav.fit.loop import minimise
+from diffav.fit.loop import minimise, torch_threads
 from diffav.fit.skinning import KeypointModel
 from diffav.fit.terms import SilhouetteTerm, keypoint_energy, silhouette_view
 from diffav.photo.prior import FitState, PhotoSpace
@@ -49,6 +49,17 @@ class FitConfig:
         silhouette_lr: Adam step size of the silhouette stage (the camera's is a third of it).
         clothing: fit a clothing thickness per body part to the silhouette (the bare body then
             need not grow fat to fill a loose jacket); clothing_lr: its step, relative (metres).
+        silhouette_pad: the silhouette renders cover only the person's window, the bounding
+            box of the mask and of the keypoint stage's body, grown by this fraction of the
+            render's long side, its sides rounded up to eighths of it (None: the whole photo).
+            The render's cost is mostly per pixel and most of a photo is backdrop; pixels
+            outside the window would add nothing to the loss unless the body moved out that
+            far (it moves a few pixels).
+        silhouette_coarse_iters: the first this many silhouette iterations render at half
+            ``silhouette_res`` (a quarter of the pixels; coarse to fine). The best state is
+            taken among the full-resolution iterations only.
+        torch_threads: torch's intra-op threads during the fit (None: leave them); see
+            :func:`diffav.fit.loop.torch_threads` (one is faster on 2 cores).
     """
 
     camera_iters: int = 60
@@ -63,6 +74,9 @@ class FitConfig:
     silhouette_lr: float = 0.015
     clothing: bool = True
     clothing_lr: float = 0.1
+    silhouette_pad: float | None = 0.06
+    silhouette_coarse_iters: int = 0
+    torch_threads: int | None = 1
 
 
 @dataclass
@@ -228,18 +242,43 @@ def fit_keypoints(obj: _Objective, st: FitState, cfg: FitConfig) -> FitState:
     return st
 
 
+def _quantised(lo: int, hi: int, n: int, q: int) -> tuple[int, int]:
+    """[lo, hi) grown to a multiple of ``q`` pixels (or all ``n``), kept inside [0, n)."""
+    size = min(n, -(-(hi - lo) // q) * q)
+    lo = max(0, min(lo - (size - (hi - lo)) // 2, n - size))
+    return lo, lo + size
+
+
 class SilhouetteTarget(SilhouetteTerm):
     """The person mask at the silhouette renders' size, and the body's silhouette there, seen
     by the camera being fitted."""
 
-    def __init__(self, body, mask: np.ndarray, K: np.ndarray, res: int, spp: int):
+    def __init__(self, body, mask: np.ndarray, K: np.ndarray, res: int, spp: int, pad: float | None = None,
+                 around: np.ndarray | None = None):
+        """``pad``: render only the window of the mask and of ``around`` (N, 3) points in the
+        fitted camera's frame (the body), grown by ``pad`` of the long side (None: everything)."""
         from diffav.core.mesh import body_render_mesh
+        from diffav.photo.inputs import person_window
 
         h, w = mask.shape
         # The renderer's camera is fixed (OpenCV R0 at the origin); the fit's camera motion is
         # applied to the vertices instead, so it gets gradients through torch.
         R0 = np.diag([1.0, -1.0, -1.0])
         cam, target = silhouette_view(mask, Camera(K, R0, np.zeros(3), w, h, "photo"), res)
+        if pad is not None:
+            sh, sw = target.shape
+            region = target > 0.5
+            if around is not None:  # where the body is now, in case it leaves the mask
+                px = np.rint(project_points(around, cam.K, np.eye(3), np.zeros(3), MIN_DEPTH)[0]).astype(np.int64)
+                px = px[(px[:, 0] >= 0) & (px[:, 0] < sw) & (px[:, 1] >= 0) & (px[:, 1] < sh) & (around[:, 2] > MIN_DEPTH)]
+                region[px[:, 1], px[:, 0]] = True
+            box = person_window(region, pad=max(2, round(pad * max(sw, sh))))
+            # Dr.Jit compiles the render's kernels per film size (~3.5 s each on 2 cores, then
+            # cached on disk): sides in eighths of the long side keep the sizes few, so a new
+            # photo finds its kernels compiled.
+            q = max(8, -(-max(sw, sh) // 8))
+            (x0, x1), (y0, y1) = (_quantised(box[0], box[2], sw, q), _quantised(box[1], box[3], sh, q))
+            cam, target = cam.cropped(x0, y0, x1 - x0, y1 - y0), target[y0:y1, x0:x1]
         with torch.no_grad():
             v = body().vertices[0].cpu().numpy()
         mesh, split = body_render_mesh(v, body.faces.cpu().numpy(), body.uv.cpu().numpy(), body.uv_faces.cpu().numpy(), name="fitbody")
@@ -252,23 +291,33 @@ class SilhouetteTarget(SilhouetteTerm):
         return super().render(pc @ self.R0.to(pc.dtype), seed)  # R0^T p (R0 is symmetric): the fixed camera sees pc
 
 
-def fit_silhouette(obj: _Objective, st: FitState, target: SilhouetteTarget, cfg: FitConfig) -> tuple[FitState, list[float]]:
-    """Everything against silhouette + keypoints + priors; returns the state and the loss curve."""
+def fit_silhouette(obj: _Objective, st: FitState, target: SilhouetteTarget, cfg: FitConfig,
+                   coarse: SilhouetteTarget | None = None) -> tuple[FitState, list[float]]:
+    """Everything against silhouette + keypoints + priors; returns the state and the loss curve
+    (of the ``target`` iterations). ``coarse``: the target of the first
+    ``cfg.silhouette_coarse_iters`` iterations (see :class:`FitConfig`)."""
     st.requires_grad_(True)
     groups = st.groups()
     lr = cfg.silhouette_lr
     opt = torch.optim.Adam([{"params": groups["camera"], "lr": lr / 3}, {"params": groups["pose"] + groups["shape"], "lr": lr},
                             {"params": groups["clothing"], "lr": lr * cfg.clothing_lr}])
+    n_coarse = cfg.silhouette_coarse_iters if coarse is not None else 0
 
     def step(i):
-        out, R, t = obj.forward(st, obj.space.offsets(st) if cfg.clothing else None)
-        sil = target.render(out.vertices[0], R, t, seed=i)
-        return cfg.silhouette_weight * target.loss(sil) * 100.0 + obj.keypoint_term(out.joints[0], R, t) + obj.prior_term(st)
+        # body(...).vertices and .joints with one skinning (the clothed one; KeypointModel.with_vertices)
+        vertices, joints = obj.keypoint_model.with_vertices(obj.space.pose(st), obj.space.shape(st),
+                                                           obj.space.offsets(st) if cfg.clothing else None)
+        R, t = obj.space.camera_rt(st)
+        tg = coarse if i < n_coarse else target
+        sil = tg.render(vertices[0], R, t, seed=i)
+        loss = cfg.silhouette_weight * tg.loss(sil) * 100.0 + obj.keypoint_term(joints[0], R, t) + obj.prior_term(st)
+        # Coarse losses do not rank against fine ones (the outline's pixels weigh more there).
+        return loss, float("inf") if i < n_coarse else float(loss.detach())
 
     start = st.detached()
     # The best state rendered: noisy renders make the last one no better.
     trace = minimise(opt, cfg.silhouette_iters, step, snapshot=st.detached)
-    return (start if trace.best is None else trace.best), trace.values
+    return (start if trace.best is None else trace.best), trace.values[n_coarse:]
 
 
 def surface_iou(vertices: np.ndarray, body, camera, mask: np.ndarray) -> float:
@@ -300,6 +349,11 @@ def fit_body(body, keypoints: np.ndarray, K: np.ndarray, width: int, height: int
         cut_off: image borders the person runs into (the depth guess avoids them).
     """
     cfg = cfg or FitConfig()
+    with torch_threads(cfg.torch_threads):
+        return _fit_body(body, keypoints, K, width, height, mask, cut_off, cfg)
+
+
+def _fit_body(body, keypoints, K, width, height, mask, cut_off, cfg: FitConfig) -> BodyFit:
     seconds = {}
     t0 = time.perf_counter()
     space = PhotoSpace(body)
@@ -317,8 +371,12 @@ def fit_body(body, keypoints: np.ndarray, K: np.ndarray, width: int, height: int
         metrics["silhouette_iou"] = {"keypoints": surface_iou(out.vertices[0].numpy(), body, cam, mask)}
     if mask is not None and cfg.silhouette_iters > 0:
         t1 = time.perf_counter()
-        target = SilhouetteTarget(body, mask, K, cfg.silhouette_res, cfg.spp)
-        st, curve = fit_silhouette(obj, st, target, cfg)
+        pc = out.vertices[0].double().numpy() @ cam.R.T + cam.t
+        target = SilhouetteTarget(body, mask, K, cfg.silhouette_res, cfg.spp, cfg.silhouette_pad, pc)
+        coarse = None
+        if 0 < cfg.silhouette_coarse_iters < cfg.silhouette_iters:
+            coarse = SilhouetteTarget(body, mask, K, max(16, cfg.silhouette_res // 2), cfg.spp, cfg.silhouette_pad, pc)
+        st, curve = fit_silhouette(obj, st, target, cfg, coarse)
         seconds["silhouette"] = round(time.perf_counter() - t1, 3)
         metrics["silhouette_loss"] = {"first": curve[0], "last": curve[-1]}
         with torch.no_grad():

@@ -33,7 +33,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from diffav.fit.loop import minimise
+from diffav.fit.loop import minimise, torch_threads
 from diffav.fit.terms import SilhouetteTerm, laplacian_energy, silhouette_view
 
 
@@ -50,6 +50,8 @@ class RefineConfig:
         render. texture_supersample: sub-pixel samples per side in the texture solve.
     anchor: weight holding unseen texels to the completion. seen_weight: the pixel-area footprint
         at which a texel counts as fully seen.
+    torch_threads: torch's intra-op threads in the geometry phases (None: leave them); see
+        :func:`diffav.fit.loop.torch_threads` (small ops: one is faster on 2 cores).
     """
 
     iters: int = 40
@@ -69,6 +71,7 @@ class RefineConfig:
     anchor: float = 1.0
     seen_weight: float = 0.25
     texture_supersample: int = 3
+    torch_threads: int | None = 1
 
 
 @dataclass
@@ -101,6 +104,7 @@ def refine_geometry(avatar, mask: np.ndarray, fit, body, cfg: RefineConfig):
     vertices, pose (J, 3), camera, state, info)."""
     import roma
 
+    from diffav.fit.skinning import posed_vertices
     from diffav.photo.prior import PhotoSpace
     from diffav.render.camera import Camera
 
@@ -128,7 +132,7 @@ def refine_geometry(avatar, mask: np.ndarray, fit, body, cfg: RefineConfig):
     ious = []
 
     def step(i):
-        v = body(pose=space.pose(st), shape=shape, offsets=offsets()).vertices[0].double()
+        v = posed_vertices(body, space.pose(st), shape, offsets())[0].double()  # body(...).vertices, one skinning
         pc = (v @ R.T + t) @ roma.rotvec_to_rotmat(d_rot).T + d_t
         sil = term.render((pc - t) @ R, seed=i)  # the renderer's camera is `cam`: R^T (p - t)
         sil_loss = term.loss(sil)
@@ -304,7 +308,8 @@ def refine_avatar(avatar, partial, photo, mask: np.ndarray, fit, body, cfg: Refi
     t0 = time.perf_counter()
     info: dict = {"iters": cfg.iters}
     if cfg.iters > 0:
-        vertices, offsets, rest, pose, cam, st, ginfo = refine_geometry(avatar, mask, fit, body, cfg)
+        with torch_threads(cfg.torch_threads):
+            vertices, offsets, rest, pose, cam, st, ginfo = refine_geometry(avatar, mask, fit, body, cfg)
         info.update(ginfo)
         avatar = replace(avatar, vertices=vertices, offsets=offsets, rest_vertices=rest, pose=pose)
         with torch.no_grad():
@@ -313,7 +318,8 @@ def refine_avatar(avatar, partial, photo, mask: np.ndarray, fit, body, cfg: Refi
                       state=st.detached(), clothed_vertices=vertices)
     if cfg.surface_iters > 0:
         ts = time.perf_counter()
-        vertices, offsets, rest, sinfo = refine_surface(avatar, mask, fit.camera, body, cfg)
+        with torch_threads(cfg.torch_threads):
+            vertices, offsets, rest, sinfo = refine_surface(avatar, mask, fit.camera, body, cfg)
         sinfo["surface_seconds"] = round(time.perf_counter() - ts, 3)
         info.update(sinfo)
         avatar = replace(avatar, vertices=vertices, offsets=offsets, rest_vertices=rest)
