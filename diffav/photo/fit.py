@@ -55,9 +55,6 @@ class FitConfig:
             The render's cost is mostly per pixel and most of a photo is backdrop; pixels
             outside the window would add nothing to the loss unless the body moved out that
             far (it moves a few pixels).
-        silhouette_coarse_iters: the first this many silhouette iterations render at half
-            ``silhouette_res`` (a quarter of the pixels; coarse to fine). The best state is
-            taken among the full-resolution iterations only.
         torch_threads: torch's intra-op threads during the fit (None: leave them); see
             :func:`diffav.fit.loop.torch_threads` (one is faster on 2 cores).
     """
@@ -75,7 +72,6 @@ class FitConfig:
     clothing: bool = True
     clothing_lr: float = 0.1
     silhouette_pad: float | None = 0.06
-    silhouette_coarse_iters: int = 0
     torch_threads: int | None = 1
 
 
@@ -291,33 +287,26 @@ class SilhouetteTarget(SilhouetteTerm):
         return super().render(pc @ self.R0.to(pc.dtype), seed)  # R0^T p (R0 is symmetric): the fixed camera sees pc
 
 
-def fit_silhouette(obj: _Objective, st: FitState, target: SilhouetteTarget, cfg: FitConfig,
-                   coarse: SilhouetteTarget | None = None) -> tuple[FitState, list[float]]:
-    """Everything against silhouette + keypoints + priors; returns the state and the loss curve
-    (of the ``target`` iterations). ``coarse``: the target of the first
-    ``cfg.silhouette_coarse_iters`` iterations (see :class:`FitConfig`)."""
+def fit_silhouette(obj: _Objective, st: FitState, target: SilhouetteTarget, cfg: FitConfig) -> tuple[FitState, list[float]]:
+    """Everything against silhouette + keypoints + priors; returns the state and the loss curve."""
     st.requires_grad_(True)
     groups = st.groups()
     lr = cfg.silhouette_lr
     opt = torch.optim.Adam([{"params": groups["camera"], "lr": lr / 3}, {"params": groups["pose"] + groups["shape"], "lr": lr},
                             {"params": groups["clothing"], "lr": lr * cfg.clothing_lr}])
-    n_coarse = cfg.silhouette_coarse_iters if coarse is not None else 0
 
     def step(i):
         # body(...).vertices and .joints with one skinning (the clothed one; KeypointModel.with_vertices)
         vertices, joints = obj.keypoint_model.with_vertices(obj.space.pose(st), obj.space.shape(st),
                                                            obj.space.offsets(st) if cfg.clothing else None)
         R, t = obj.space.camera_rt(st)
-        tg = coarse if i < n_coarse else target
-        sil = tg.render(vertices[0], R, t, seed=i)
-        loss = cfg.silhouette_weight * tg.loss(sil) * 100.0 + obj.keypoint_term(joints[0], R, t) + obj.prior_term(st)
-        # Coarse losses do not rank against fine ones (the outline's pixels weigh more there).
-        return loss, float("inf") if i < n_coarse else float(loss.detach())
+        sil = target.render(vertices[0], R, t, seed=i)
+        return cfg.silhouette_weight * target.loss(sil) * 100.0 + obj.keypoint_term(joints[0], R, t) + obj.prior_term(st)
 
     start = st.detached()
     # The best state rendered: noisy renders make the last one no better.
     trace = minimise(opt, cfg.silhouette_iters, step, snapshot=st.detached)
-    return (start if trace.best is None else trace.best), trace.values[n_coarse:]
+    return (start if trace.best is None else trace.best), trace.values
 
 
 def surface_iou(vertices: np.ndarray, body, camera, mask: np.ndarray) -> float:
@@ -373,10 +362,7 @@ def _fit_body(body, keypoints, K, width, height, mask, cut_off, cfg: FitConfig) 
         t1 = time.perf_counter()
         pc = out.vertices[0].double().numpy() @ cam.R.T + cam.t
         target = SilhouetteTarget(body, mask, K, cfg.silhouette_res, cfg.spp, cfg.silhouette_pad, pc)
-        coarse = None
-        if 0 < cfg.silhouette_coarse_iters < cfg.silhouette_iters:
-            coarse = SilhouetteTarget(body, mask, K, max(16, cfg.silhouette_res // 2), cfg.spp, cfg.silhouette_pad, pc)
-        st, curve = fit_silhouette(obj, st, target, cfg, coarse)
+        st, curve = fit_silhouette(obj, st, target, cfg)
         seconds["silhouette"] = round(time.perf_counter() - t1, 3)
         metrics["silhouette_loss"] = {"first": curve[0], "last": curve[-1]}
         with torch.no_grad():
