@@ -73,8 +73,8 @@ def timed(fn, repeats=3):
 
 def body_scene(res, spp, sampler="multijitter"):
     from diffav.render.camera import RigConfig, orbit_rig
-    from diffav.render.job import default_body_meshes
     from diffav.render.scene import RenderScene, RenderSettings, load_preset
+    from diffav.render_job import default_body_meshes
 
     meshes, _ = default_body_meshes()
     lo, hi = meshes[0].vertices.min(0), meshes[0].vertices.max(0)
@@ -189,7 +189,7 @@ def main():
         import json
 
         from diffav.render.camera import Camera
-        from diffav.render.job import RenderJobConfig, run_render
+        from diffav.render_job import RenderJobConfig, run_render
 
         views = 8 if args.quick else 36
         rs, _ = body_scene(512, 64)

@@ -21,10 +21,10 @@ def render_golden_scene() -> dict[str, np.ndarray]:
     """Every pass of the default body in its procedural outfit, seen from the front at 64 px."""
     import diffav
     from diffav.render.camera import RigConfig, orbit_rig
-    from diffav.render.job import default_body_meshes
     from diffav.render.outputs import exr_channels
     from diffav.render.passes import PASSES, render_rgb, render_surface
     from diffav.render.scene import RenderScene, RenderSettings, load_preset
+    from diffav.render_job import default_body_meshes
 
     diffav.set_backend()
     meshes, _ = default_body_meshes(texture_res=256, seed=0)

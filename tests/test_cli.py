@@ -261,7 +261,7 @@ def test_console_script_fast_exit_keeps_output_and_exit_code(tmp_path):
 
 
 def test_interrupt_and_os_errors_are_one_line(capsys, monkeypatch, files, tmp_path):
-    import diffav.render.job as job_mod
+    import diffav.render_job as job_mod
 
     def interrupted(cfg):
         raise KeyboardInterrupt

@@ -15,7 +15,7 @@ import pytest
 from diffav.errors import InputError, MissingDependencyError
 from diffav.io.images import read_exr, read_image, srgb_to_linear
 from diffav.render.camera import Camera, RigConfig, orbit_rig
-from diffav.render.job import RenderJobConfig, read_summary, run_render
+from diffav.render_job import RenderJobConfig, read_summary, run_render
 
 # ---------------------------------------------------------------------------------------------
 # Mesh writers

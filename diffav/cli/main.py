@@ -12,7 +12,7 @@ import tyro
 
 from diffav.cli.common import parse, run_guarded, setup_logging
 from diffav.demo import DemoSettings
-from diffav.render.job import RenderJobConfig
+from diffav.render_job import RenderJobConfig
 
 _MESH_HELP = (
     "a mesh file trimesh reads (OBJ/PLY/GLB, textured or with vertex colours); omit it to render "
@@ -36,7 +36,7 @@ class InfoConfig:
 
 
 def _render(cfg: RenderJobConfig) -> int:
-    from diffav.render.job import format_summary, run_render
+    from diffav.render_job import format_summary, run_render
 
     print(format_summary(run_render(cfg)))
     return 0
