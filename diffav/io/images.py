@@ -56,52 +56,50 @@ def to_uint8(x: np.ndarray) -> np.ndarray:
     return (np.clip(x, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
 
-def read_image(path: str | Path) -> np.ndarray:
-    """Read an 8/16-bit image as float32 (H, W, C) in [0, 1] (values as stored, sRGB for photos)."""
+def _decode(path: str | Path, what: str, convert) -> np.ndarray:
+    """Open ``path`` with Pillow, load it and return ``convert(image)``; every way it can fail
+    (missing, not an image, truncated, a decompression bomb) is one InputError naming the file."""
     from PIL import Image, UnidentifiedImageError
 
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"{path}: image file not found")
+        raise InputError(f"{path}: {what} file not found")
     try:
         with Image.open(path) as im:
             im.load()
-            mode = im.mode
-            if mode in ("I;16", "I;16B", "I"):
-                arr = np.asarray(im, dtype=np.float32) / 65535.0
-            else:
-                arr = np.asarray(im.convert("RGBA" if "A" in mode else "RGB"), dtype=np.float32) / 255.0
+            return convert(im)
     except Image.DecompressionBombError as exc:  # not an OSError: it would escape as a traceback
         raise InputError(f"{path}: refused as a possible decompression bomb ({' '.join(str(exc).split())})") from None
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
-        raise InputError(f"{path}: not a readable image ({exc.__class__.__name__}: {exc})") from None
+        raise InputError(f"{path}: not a readable {what} ({exc.__class__.__name__}: {exc})") from None
+
+
+def _image_values(im) -> np.ndarray:
+    if im.mode in ("I;16", "I;16B", "I"):
+        return np.asarray(im, dtype=np.float32) / 65535.0
+    return np.asarray(im.convert("RGBA" if "A" in im.mode else "RGB"), dtype=np.float32) / 255.0
+
+
+def _label_values(im) -> np.ndarray:
+    if im.mode in ("P", "L", "I", "I;16", "I;16B", "I;16L"):
+        return np.asarray(im)
+    if im.mode == "PA":
+        return np.asarray(im)[..., 0]
+    if im.mode in ("1", "LA"):
+        return np.asarray(im.convert("L"))
+    return np.asarray(im.convert("RGB"))[..., 0]
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Read an 8/16-bit image as float32 (H, W, C) in [0, 1] (values as stored, sRGB for photos)."""
+    arr = _decode(path, "image", _image_values)
     return arr if arr.ndim == 3 else arr[..., None]
 
 
 def read_label_map(path: str | Path) -> np.ndarray:
     """Read an integer label image as (H, W) int32 labels, values as stored: the palette index of
     a paletted PNG, the grey level of an 8/16-bit grey image, the red channel of an RGB(A) one."""
-    from PIL import Image, UnidentifiedImageError
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: label image not found")
-    try:
-        with Image.open(path) as im:
-            im.load()
-            if im.mode in ("P", "L", "I", "I;16", "I;16B", "I;16L"):
-                arr = np.asarray(im)
-            elif im.mode == "PA":
-                arr = np.asarray(im)[..., 0]
-            elif im.mode in ("1", "LA"):
-                arr = np.asarray(im.convert("L"))
-            else:
-                arr = np.asarray(im.convert("RGB"))[..., 0]
-    except Image.DecompressionBombError as exc:
-        raise InputError(f"{path}: refused as a possible decompression bomb ({' '.join(str(exc).split())})") from None
-    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
-        raise InputError(f"{path}: not a readable label image ({exc.__class__.__name__}: {exc})") from None
-    return np.ascontiguousarray(arr, dtype=np.int32)
+    return np.ascontiguousarray(_decode(path, "label image", _label_values), dtype=np.int32)
 
 
 def write_png(path: str | Path, image: np.ndarray, level: int = 3, rle: bool = False) -> Path:
