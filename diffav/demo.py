@@ -137,11 +137,11 @@ def run_demo(cfg: DemoSettings) -> dict:
             folder. All are checked before anything is written.
         MissingDependencyError: MediaPipe is not installed (needed unless ``cfg.oracle``).
     """
-    import diffav
     from diffav.body import default_body
     from diffav.completion.model import Completer, shipped_models_dir
     from diffav.io.atomic import check_writable_dir, ensure_writable_dir
     from diffav.photo.pipeline import PhotoAvatarConfig, Stages, photo_avatar
+    from diffav.render.backend import set_backend
 
     t_start = time.perf_counter()
     cfg.validate()
@@ -156,7 +156,7 @@ def run_demo(cfg: DemoSettings) -> dict:
                                          "(mediapipe==0.10.14), or run 'diffav demo --oracle' to give it the ground truth")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    diffav.set_backend()
+    set_backend()
     folder = Path(cfg.models) if cfg.models is not None else shipped_models_dir()
     if cfg.models is None and not folder.is_dir():
         raise InputError(f"{folder}: the shipped models are not installed; train them (train/README.md) or pass --models FOLDER")

@@ -93,12 +93,12 @@ def write_edit(out: str | Path, body, result, before: list[tuple[str, AvatarMaps
     """
     import time
 
-    import diffav
     from diffav.io.atomic import ensure_writable_dir, write_json
     from diffav.photo.pipeline import write_outputs
+    from diffav.render.backend import set_backend
     from diffav.render.outputs import write_animation
 
-    diffav.set_backend()
+    set_backend()
     t0 = time.perf_counter()
     maps = result.maps
     avatar = build_avatar(body, maps)

@@ -439,7 +439,6 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
         report: write ``report.json`` and ``report.png``; the demo writes its own, which holds
             this one.
     """
-    import diffav
     from diffav.avatar.assemble import assemble_avatar, avatar_render_mesh
     from diffav.body import default_body
     from diffav.completion.model import Completer, shipped_models_dir
@@ -448,6 +447,7 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
     from diffav.photo.flat import rerender_flat
     from diffav.photo.inputs import load_photo
     from diffav.photo.partial import photo_partial_maps
+    from diffav.render.backend import set_backend
 
     t_start = time.perf_counter()
     cfg.validate()
@@ -469,7 +469,7 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
         def load():
             nonlocal body, completer
             t0 = time.perf_counter()
-            diffav.set_backend()
+            set_backend()
             body = default_body()
             if completer is None:
                 completer = Completer.load(Path(cfg.models) if cfg.models else shipped_models_dir())

@@ -25,11 +25,10 @@ _body_uv: BodyUV | None = None  # a pool worker's copy, sent once by the initial
 
 def setup_worker(threads: int | None = None) -> None:
     """Pick the Mitsuba backend in this process (once) and size Dr.Jit's thread pool."""
-    import diffav
-    from diffav.render.backend import current_backend
+    from diffav.render.backend import current_backend, set_backend
 
     if current_backend() is None:
-        diffav.set_backend()
+        set_backend()
     if threads:
         import drjit as dr
 
