@@ -247,7 +247,7 @@ def test_other_seed_other_views():
 
 def test_ground_truth_of_another_resolution_is_resampled(body, tmp_path, backend):
     """The generator's uv_res (512 by default) need not be the dataset's."""
-    from diffav.data.dataset.torch_dataset import CompletionDataset
+    from diffav.completion.dataset import CompletionDataset
 
     write_subject(tmp_path / "scans" / "big_gt", body, uv_res=128, seed=3)
     out = tmp_path / "out"
@@ -352,7 +352,7 @@ def test_shards_together_make_the_full_build(scans, reference, tmp_path):
 def test_completion_dataset_items(reference):
     import torch
 
-    from diffav.data.dataset.torch_dataset import CompletionDataset
+    from diffav.completion.dataset import CompletionDataset
 
     _, out = reference
     ds = CompletionDataset(out / "manifest.jsonl")
@@ -369,7 +369,7 @@ def test_completion_dataset_items(reference):
 
 
 def test_completion_dataset_corrupt_line_names_file_and_line(reference, tmp_path):
-    from diffav.data.dataset.torch_dataset import CompletionDataset
+    from diffav.completion.dataset import CompletionDataset
 
     _, out = reference
     lines = (out / "manifest.jsonl").read_text().splitlines()

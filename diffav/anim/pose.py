@@ -104,7 +104,7 @@ def load_pose_frames(path: str | Path, body, shape=None) -> np.ndarray:
 def walk_cycle(body, base_pose: np.ndarray, frames: int = REPOSE_FRAMES) -> np.ndarray:
     """(N, J, 3) a procedural walk in place from ``base_pose`` (its global orientation kept):
     hips swing, knees bend on the forward swing, arms swing against the legs."""
-    from diffav.data.synth.subject import PoseBuilder
+    from diffav.body.posing import PoseBuilder
 
     out = []
     for i in range(frames):

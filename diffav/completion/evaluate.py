@@ -40,8 +40,8 @@ def open_dataset(data_dir: str | Path, what: str = "dataset"):
     Raises:
         InputError: no such folder, no manifest, no samples, or samples without ground truth.
     """
-    from diffav.data.dataset.manifest import MANIFEST
-    from diffav.data.dataset.torch_dataset import CompletionDataset
+    from diffav.completion.dataset import CompletionDataset
+    from diffav.io.manifest import MANIFEST
 
     data_dir = Path(data_dir)
     if not data_dir.is_dir():

@@ -154,7 +154,7 @@ def load_stage_data(data: str | Path, stage: str, progress: bool = True) -> dict
     """
     from tqdm import tqdm
 
-    from diffav.data.dataset.torch_dataset import CompletionDataset
+    from diffav.completion.dataset import CompletionDataset
 
     data = Path(data)
     manifest = data / "manifest.jsonl" if data.is_dir() else data

@@ -1,6 +1,6 @@
 """The completion dataset: partial UV maps of scans seen from random frontal views, with their
 ground truth. Build it with ``diffav dataset build`` (:func:`build_dataset`); read it with
-:class:`diffav.data.dataset.torch_dataset.CompletionDataset`."""
+:class:`diffav.completion.dataset.CompletionDataset`."""
 
 from diffav.data.dataset.config import BuildConfig, RunOptions, parse_shard
 from diffav.data.dataset.run import build_dataset, format_summary

@@ -44,14 +44,14 @@ from diffav.data.dataset.files import (
     write_sheet,
     write_view,
 )
-from diffav.data.dataset.manifest import (
+from diffav.data.dataset.partial import coverage, partial_maps, splat_mask, texel_index
+from diffav.data.dataset.views import ViewPlan, view_plans
+from diffav.errors import DiffavError
+from diffav.io.manifest import (
     samples_path,
     subject_done,
     write_subject_samples,
 )
-from diffav.data.dataset.partial import coverage, partial_maps, splat_mask, texel_index
-from diffav.data.dataset.views import ViewPlan, view_plans
-from diffav.errors import DiffavError
 from diffav.render.framing import framing
 from diffav.render.lighting import (
     apply_appearance,

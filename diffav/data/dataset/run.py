@@ -28,8 +28,8 @@ def build_dataset(scans: str | Path, out: str | Path, cfg: BuildConfig, opts: Ru
     from tqdm import tqdm
 
     from diffav.data.dataset.executors import check_not_bootstrapping, run_tasks
-    from diffav.data.dataset.manifest import MANIFEST, assemble_manifest
     from diffav.io.atomic import check_writable_dir, ensure_writable_dir, write_json
+    from diffav.io.manifest import MANIFEST, assemble_manifest
 
     t0 = time.perf_counter()
     check_not_bootstrapping()

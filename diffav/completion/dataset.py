@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from diffav.data.dataset.manifest import read_lines
 from diffav.errors import InputError
+from diffav.io.manifest import read_lines
 
 
 class CompletionDataset(torch.utils.data.Dataset):
