@@ -187,7 +187,8 @@ def swap_edit(a: AvatarMaps, b: AvatarMaps, garment: str, completer) -> EditResu
     garment was and B shows something else, B's label is taken too: its skin where its sleeve
     ends, its trousers below a shorter top); the texture and segmentation networks complete the
     maps again and the displacement network predicts the clothing from the new segmentation.
-    Where the new garment's texels are unseen, B's own completed garment gives their colour.
+    Where the new garment's texels are unseen, B's own completed garment gives their colour;
+    the other changed texels copy known texels of their label (the structural prior).
     Texels that are neither A's garment before nor the garment after keep A's texture and labels.
     """
     g = garment_label(garment, SWAP_GARMENTS)
@@ -219,11 +220,17 @@ def swap_edit(a: AvatarMaps, b: AvatarMaps, garment: str, completer) -> EditResu
     # the new cut that B's own maps label otherwise.
     from_b = (seg == g) & (b.segmentation == g) & ~reg_b
     tex = np.where(from_b[..., None], b.texture, tex).astype(np.float32)
-    # What B's cut uncovers on A (skin below a shorter sleeve, A's trousers below a shorter top):
-    # the network's texels there, shifted to the colour of A's own texels of that label.
-    uncovered = affected & (seg != g)
-    if uncovered.any():
-        tex = match_colours(tex, uncovered, a.texture, seg, ())
+    # The rest of what changes: what B's cut uncovers on A (skin below a shorter sleeve, A's
+    # trousers below a shorter top) and B's garment where B's own maps show something else (long
+    # hair over its back). The network paints those in smudges too; the structural prior copies
+    # the same label's known texels instead (A's kept ones, B's garment): mirror, else nearest.
+    fill = affected & ~reg_b & ~from_b
+    if fill.any():
+        from diffav.completion.prior import structural_prior
+
+        ctx = completer.ctx
+        copied = structural_prior(tex, ctx.layout & ~fill, seg, ctx.mirror, ctx.layout)
+        tex = np.where(fill[..., None], copied, tex).astype(np.float32)
     disp = predict_displacement(completer, tex, seg)
     # In the export texture, B's own full-size colours wherever B's garment is taken.
     t = a.export_texture.shape[0]
@@ -248,7 +255,7 @@ def match_colours(texture: np.ndarray, new: np.ndarray, before: np.ndarray, segm
     the limbs; texels in none form one more zone): that zone's kept texels, else the label's
     anywhere. Keeps the network's shading and pattern, drops its colour bias. -> (R, R, 3)."""
     out = texture.copy()
-    rest = ~np.any(np.stack(zones), 0) if len(zones) else np.ones_like(new)
+    rest = ~np.any(np.stack(zones), 0)
     for zone in (*zones, rest):
         for lab in np.unique(segmentation[new & zone]):
             sel = new & zone & (segmentation == lab)
