@@ -418,7 +418,7 @@ def train_stage(cfg: TrainConfig, data: str | Path, out: str | Path, *, ctx: UVC
     finally:
         bar.close()
         if writer is not None:
-            writer.flush()
+            writer.close()  # flushed and its writer thread stopped: the CLI leaves through os._exit
     checkpoint()
     summary = {"stage": cfg.stage, "data": str(data), "steps": step, "target_steps": cfg.steps, "stopped_by_time": stopped_early,
                "wall_time_s": round(elapsed_before + time.perf_counter() - t0, 1), "samples": n, "uv_res": res,
