@@ -4,11 +4,12 @@ SHELL := /bin/bash
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.diffav-installed
+COMPILED := $(VENV)/.diffav-compiled
 OUT ?= demo_out
 
 .PHONY: demo test bench setup llvm clean anny-cache
 
-setup: llvm $(STAMP) anny-cache
+setup: llvm $(STAMP) $(COMPILED) anny-cache
 
 # Dr.Jit 1.5 aborts with Debian's default LLVM 15 on AVX-512 CPUs; install libllvm19 when no
 # LLVM >= 16 is present. DRJIT_LIBLLVM_PATH, when set, wins and nothing is installed.
@@ -27,6 +28,12 @@ $(STAMP): pyproject.toml | $(VENV)/bin/python
 	@$(PY) -c "import mediapipe, google.protobuf, cv2; from torch.utils.tensorboard import SummaryWriter" \
 	  || { echo "make: the environment is incomplete (MediaPipe, protobuf, cv2 or TensorBoard does not import)"; exit 1; }
 	@cp pyproject.toml $(STAMP)
+
+# The bytecode of what the commands import (about 40 s once): with --no-compile, and where
+# PYTHONDONTWRITEBYTECODE is set, every command would compile ~2,300 modules again (3-6 s each).
+$(COMPILED): $(STAMP)
+	@$(PY) tools/precompile.py
+	@touch $(COMPILED)
 
 # Anny builds a model cache on first use (~/.cache/anny, or ANNY_CACHE_DIR); build it here so the
 # first demo or test does not pay for it. The ls keeps a warm make from importing anny at all.
