@@ -72,7 +72,8 @@ Seen texels keep the photo's colours exactly.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import os
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -117,6 +118,10 @@ class GuideConfig:
         the network's level on the same, seen texels), "grey" (one gain for
         the photo), "rgb" (one per channel: the exposure and the white balance) or "none" (the
         photo's colours as they are); see :func:`exposure_gain`.
+    prior_network: the texture from the prior-correcting generator (``texture_prior.safetensors``
+        in the model folder, :func:`prior_network_completion`) instead of the structural prior's
+        colours, when that file is there. Off unless the environment sets
+        ``DIFFAV_GUIDED_PRIOR_NETWORK=1`` (not measured enough to be the default).
     """
 
     keep_delta_e: float = 0.0
@@ -138,6 +143,7 @@ class GuideConfig:
     top_of_head: float = 20.0
     edge_texels: float = 0.0
     pooled_gains: tuple = ()
+    prior_network: bool = field(default_factory=lambda: os.environ.get("DIFFAV_GUIDED_PRIOR_NETWORK", "0") == "1")
 
 
 # The exposure gain is held to this range (a photo 3x under- or 2x over-exposed at most).
@@ -548,7 +554,10 @@ def guided_completion(network_texture, network_labels, partial_texture, partial_
     else:
         table = np.tile(exposure_gain(network_texture, partial_texture, seen, ctx.layout, grey=cfg.exposure == "grey"), (n, 1))
     part = apply_gain(partial_texture, table[seg])
-    return guided_texture(network_texture, part, seen, seg, ctx, cfg, details), seg, table
+    texture = guided_texture(network_texture, part, seen, seg, ctx, cfg, details)
+    if cfg.prior_network:
+        return prior_network_completion(texture, seg, table, partial_texture, seen, ctx, cfg)
+    return texture, seg, table
 
 
 def gain_map(table, labels, size: int) -> np.ndarray:
@@ -558,3 +567,24 @@ def gain_map(table, labels, size: int) -> np.ndarray:
 
     lab = cv2.resize(np.asarray(labels).astype(np.uint8), (size, size), interpolation=cv2.INTER_NEAREST)
     return np.asarray(table, np.float32)[lab]
+
+
+def prior_network_completion(texture, labels, table, partial_texture, seen, ctx: UVContext, cfg: GuideConfig,
+                             folder=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:attr:`GuideConfig.prior_network`: the unseen texels from the prior-correcting texture
+    generator (:mod:`diffav.completion.prior_generator`) run on the photo's colours and the guided
+    labels; the seen texels the photo's, times a per-label gain to the generator's level on the
+    unseen ones (as ``exposure`` "label-unseen"). Without ``texture_prior.safetensors`` in
+    ``folder`` (default: the shipped models), or at another UV resolution, the guided texture,
+    labels and gains as given. -> (texture (R, R, 3), labels (R, R), gains (L, 3))."""
+    from diffav.completion.prior_texture import load_prior_model, prior_network_texture
+
+    model = load_prior_model(folder)
+    if model is None or model.uv_res != ctx.resolution:
+        return texture, labels, table
+    net, _ = prior_network_texture(model, partial_texture, seen, labels, ctx)
+    table = label_gains(net, partial_texture, seen, labels, ctx.layout, ctx.num_labels, cfg.min_seen,
+                        target="unseen", pooled=cfg.pooled_gains)
+    on = np.asarray(seen, bool) & ctx.layout
+    net[on] = apply_gain(partial_texture, table[labels])[on]
+    return net, labels, table

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from diffav.completion.context import UVContext, body_context
+from diffav.completion.prior_generator import PriorGeneratorConfig, build_generator
 from diffav.completion.stages import (
     SPECS,
     STAGES,
@@ -47,7 +48,7 @@ class StageModel:
 
     stage: str
     uv_res: int
-    generator: ResnetGenerator
+    generator: ResnetGenerator  # a PriorResidualGenerator for the texture_prior stage
     meta: dict
 
     def save(self, path: str | Path, half: bool = True) -> Path:
@@ -85,7 +86,8 @@ class StageModel:
             raise InputError(f"{path}: this is a {got} model, but the {stage} stage was asked for")
         check_stage(got)
         try:
-            cfg = GeneratorConfig(**json.loads(md["generator"]))
+            # The prior-correcting texture generator stores its extra fields with the others.
+            cfg = (PriorGeneratorConfig if got == "texture_prior" else GeneratorConfig)(**json.loads(md["generator"]))
             uv_res = int(md["uv_res"])
             meta = json.loads(md.get("meta", "{}"))
         except (KeyError, TypeError, ValueError) as exc:
@@ -93,7 +95,7 @@ class StageModel:
         spec = SPECS[got]
         if (cfg.in_channels, cfg.out_channels) != (spec.in_channels, spec.out_channels):
             raise InputError(f"{path}: generator has {cfg.in_channels} -> {cfg.out_channels} channels; the {got} stage needs {spec.in_channels} -> {spec.out_channels}")
-        gen = ResnetGenerator(cfg)
+        gen = build_generator(cfg)
         try:
             gen.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in sd.items()})
         except RuntimeError as exc:

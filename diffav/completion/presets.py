@@ -21,6 +21,12 @@ PRESETS: dict[str, TrainConfig] = {
     "segmentation": TrainConfig(stage="segmentation", weights=LossWeights(gan=1.0, l1=100.0)),
     "displacement": TrainConfig(stage="displacement", weights=LossWeights(gan=1.0, l1=100.0, dssim=50.0)),
 }
+# The texture generator that corrects the structural prior (issue 11): the shipped texture
+# network's size, seeded from its weights, an attention block at the bottleneck. No critic: on
+# the shared 2-core CPU it would take most of a step, and a residual on top of copied texels has
+# less to invent than a texture from scratch. Trained by train/train_texture_prior.py.
+PRESETS["texture-prior"] = TrainConfig(stage="texture_prior", weights=LossWeights(gan=0.0, l1=100.0, perceptual=10.0, dssim=50.0),
+                                       global_block="attention", init_from="shipped:texture", steps=20_000)
 for _stage in list(PRESETS):
     PRESETS[f"{_stage}-tiny"] = replace(PRESETS[_stage], **_TINY)
     PRESETS[f"{_stage}-gpu"] = replace(PRESETS[_stage], width=64, n_res=9, critic_width=64, batch_size=16, steps=50_000)
@@ -33,6 +39,10 @@ for _stage in list(PRESETS):
 # and the net mostly carries colours a few texels over; a larger step and batch 4 buy more updates.
 PRESETS["length"] = TrainConfig(stage="length", weights=LossWeights(gan=0.0, l1=100.0, dssim=50.0), steps=3000,
                                 batch_size=4, lr=5e-4, max_minutes=45.0, image_every=10**9)
+# (the shipped weights fit neither the tiny nor the wide generator; the shipped segmentation
+# network works at 128² only, so the tiny preset's priors take the ground-truth labels)
+PRESETS["texture-prior-tiny"] = replace(PRESETS["texture-prior-tiny"], init_from=None, prior_segmentation="gt")
+PRESETS["texture-prior-gpu"] = replace(PRESETS["texture-prior-gpu"], init_from=None)
 PRESETS["length-tiny"] = replace(PRESETS["length"], **{**_TINY, "image_every": 10**9}, max_minutes=0.0)
 
 

@@ -46,6 +46,11 @@ SPECS = {
     "segmentation": StageSpec("segmentation", 11, 3, "sigmoid",
                               "partial label colours * vis (3), vis (1), mirror-filled colours (3), mirror vis (1), u v (2), layout (1)"),
     "displacement": StageSpec("displacement", 6, 3, "tanh", "full label colours (3), u v (2), layout (1)"),
+    # The texture generator that corrects the structural prior (diffav.completion.prior_generator):
+    # the texture stage's inputs plus the prior; its output is prior + residual, unbounded.
+    # Optional, not part of the completion chain (``--completion guided`` can use it).
+    "texture_prior": StageSpec("texture_prior", 14, 3, "none",
+                               "the texture stage's 11 inputs, structural prior RGB (3)"),
     # The editing network of ``diffav edit length`` (not part of the completion chain, see
     # diffav.edit): repaints the texels a new sleeve or trouser length changes.
     "length": StageSpec("length", 10, 6, "sigmoid",
@@ -139,6 +144,13 @@ def texture_input(partial_texture, visibility, ctx: UVContext) -> torch.Tensor:
     return _partial_input(check_texture(partial_texture, ctx), check_visibility(visibility, ctx), ctx)
 
 
+def texture_prior_input(partial_texture, visibility, prior, ctx: UVContext) -> torch.Tensor:
+    """partial (B, 3, R, R) in [0, 1], visibility (B, 1, R, R), structural prior (B, 3, R, R) in
+    [0, 1] (:func:`diffav.completion.prior_texture.texture_prior_maps`) -> generator input
+    (B, 14, R, R): the texture stage's 11 channels, then the prior."""
+    return torch.cat([texture_input(partial_texture, visibility, ctx), check_texture(prior, ctx)], 1)
+
+
 def segmentation_input(partial_segmentation, visibility, ctx: UVContext) -> torch.Tensor:
     """labels (B, R, R) int64, visibility (B, 1, R, R) -> generator input (B, 11, R, R).
 
@@ -169,6 +181,8 @@ def stage_input(stage: str, batch: dict, ctx: UVContext) -> torch.Tensor:
     on the segmentation the previous stage is meant to produce)."""
     if stage == "texture":
         return texture_input(batch["partial_texture"], batch["visibility"], ctx)
+    if stage == "texture_prior":
+        return texture_prior_input(batch["partial_texture"], batch["visibility"], batch["prior"], ctx)
     if stage == "segmentation":
         return segmentation_input(batch["partial_segmentation"], batch["visibility"], ctx)
     if stage == "displacement":
@@ -183,7 +197,7 @@ def stage_target(stage: str, batch: dict, ctx: UVContext) -> torch.Tensor:
     """What the generator of ``stage`` should output, in its output range: texture (B, 3, R, R) in
     [0, 1], segmentation colours (B, 3, R, R) in [0, 1], displacement / DISP_SCALE (B, 3, R, R)
     in [-1, 1]; length: texture and label colours (B, 6, R, R) in [0, 1]."""
-    if stage == "texture":
+    if stage in ("texture", "texture_prior"):
         return check_texture(batch["gt_texture"], ctx)
     if stage == "segmentation":
         return labels_to_colors(check_labels(batch["gt_segmentation"], ctx), ctx.palette)
@@ -208,7 +222,7 @@ def decode_output(stage: str, raw: torch.Tensor, ctx: UVContext) -> dict[str, to
     segmentation (B, R, R) int64 labels and segmentation_colors (B, 3, R, R); displacement
     (B, 3, R, R) metres (tangent, bitangent, normal), zero off the layout."""
     layout = ctx.layout_tensor().to(raw.device)
-    if stage == "texture":
+    if stage in ("texture", "texture_prior"):
         b, c, h, w = raw.shape
         idx = torch.as_tensor(ctx.nearest_index(), device=raw.device)
         return {"texture": raw.clamp(0, 1).reshape(b, c, h * w)[..., idx].reshape(b, c, h, w)}

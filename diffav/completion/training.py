@@ -31,7 +31,12 @@ from pathlib import Path
 import torch
 
 from diffav.completion.context import UVContext, body_context
-from diffav.completion.model import StageModel
+from diffav.completion.model import FORMAT, StageModel, shipped_models_dir
+from diffav.completion.prior_generator import (
+    PriorGeneratorConfig,
+    build_generator,
+    init_from_generator,
+)
 from diffav.completion.stages import (
     SPECS,
     check_stage,
@@ -45,7 +50,6 @@ from diffav.nn import (
     GeneratorConfig,
     PatchCritic,
     PerceptualLoss,
-    ResnetGenerator,
     dssim,
     gradient_penalty,
     l1_loss,
@@ -105,6 +109,14 @@ class TrainConfig:
         ckpt_every: steps between checkpoints (one is also written every ckpt_minutes and at the end).
         ckpt_minutes: minutes between checkpoints.
         threads: torch CPU threads (0: torch's default).
+        global_block: texture_prior only: the generator's global-context block at the bottleneck
+            (none, attention or ffc; :mod:`diffav.completion.prior_generator`).
+        prior_segmentation: texture_prior only: the labels the training priors are computed with,
+            "network" (the shipped segmentation network's completion of the partial labels, as at
+            inference) or "gt".
+        init_from: a generator file (.safetensors) whose weights seed a new run where names and
+            shapes allow (:func:`~diffav.completion.prior_generator.init_from_generator`);
+            ``shipped:<stage>`` names a shipped model. Ignored when a checkpoint is resumed.
     """
 
     stage: str = "texture"
@@ -128,9 +140,15 @@ class TrainConfig:
     ckpt_every: int = 200
     ckpt_minutes: float = 5.0
     threads: int = 0
+    global_block: str = "none"
+    prior_segmentation: str = "network"
+    init_from: str | None = None
 
     def generator_config(self) -> GeneratorConfig:
         spec = SPECS[self.stage]
+        if self.stage == "texture_prior":
+            return PriorGeneratorConfig(spec.in_channels, spec.out_channels, self.width, self.n_down, self.n_res, self.norm,
+                                        prior_channel=spec.in_channels - 3, global_block=self.global_block)
         return GeneratorConfig(spec.in_channels, spec.out_channels, self.width, self.n_down, self.n_res, self.norm, spec.out_activation)
 
     def critic_config(self) -> CriticConfig:
@@ -144,13 +162,16 @@ class TrainConfig:
 
 # ------------------------------------------------------------------------------ data
 
-def load_stage_data(data: str | Path, stage: str, progress: bool = True) -> dict[str, torch.Tensor]:
+def load_stage_data(data: str | Path, stage: str, progress: bool = True, *, prior_cache: Path | None = None,
+                    prior_segmentation: str = "network") -> dict[str, torch.Tensor]:
     """Read every sample of a built dataset that ``stage`` needs into memory.
 
     Returns tensors with a leading sample axis (N): partial_texture, visibility,
     partial_segmentation, gt_* as in :class:`~diffav.data.dataset.CompletionDataset`. The
     displacement stage keeps one sample per subject (its input, the full segmentation, does
-    not depend on the view).
+    not depend on the view). The texture_prior stage also gets ``prior`` (N, 3, R, R), computed
+    once with ``prior_segmentation`` labels and cached in ``prior_cache``
+    (:func:`~diffav.completion.prior_texture.dataset_priors`).
     """
     from tqdm import tqdm
 
@@ -164,6 +185,7 @@ def load_stage_data(data: str | Path, stage: str, progress: bool = True) -> dict
         "texture": ("partial_texture", "visibility", "gt_texture"),
         "segmentation": ("partial_segmentation", "visibility", "gt_segmentation"),
         "displacement": ("gt_segmentation", "gt_displacement"),
+        "texture_prior": ("partial_texture", "visibility", "gt_texture", "partial_segmentation", "gt_segmentation"),
     }[check_stage(stage).name]
     ds = CompletionDataset(manifest, keys=need)
     index = list(range(len(ds)))
@@ -186,6 +208,12 @@ def load_stage_data(data: str | Path, stage: str, progress: bool = True) -> dict
     for k, v in cols.items():
         t = torch.stack(v)
         out[k] = t.half() if t.is_floating_point() else t
+    if stage == "texture_prior":
+        from diffav.completion.prior_texture import dataset_priors
+
+        ctx = body_context(int(out["partial_texture"].shape[-1]))
+        out["prior"] = dataset_priors(out, ctx, manifest, prior_cache, prior_segmentation, progress)
+        del out["partial_segmentation"], out["gt_segmentation"]  # only the prior needed them
     return out
 
 
@@ -295,7 +323,8 @@ def train_stage(cfg: TrainConfig, data: str | Path, out: str | Path, *, ctx: UVC
         torch.set_num_threads(cfg.threads)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    data_t = dataset if dataset is not None else load_stage_data(data, cfg.stage, progress and d.main)
+    data_t = dataset if dataset is not None else load_stage_data(
+        data, cfg.stage, progress and d.main, prior_cache=out / f"{cfg.stage}.priors.safetensors", prior_segmentation=cfg.prior_segmentation)
     n = next(iter(data_t.values())).shape[0]
     res = int(next(iter(data_t.values())).shape[-1])
     ctx = ctx if ctx is not None else body_context(res)
@@ -303,7 +332,7 @@ def train_stage(cfg: TrainConfig, data: str | Path, out: str | Path, *, ctx: UVC
         raise InputError(f"{data}: dataset is at {res}² UV but the context is {ctx.resolution}²")
 
     torch.manual_seed(cfg.seed)
-    G, D = ResnetGenerator(cfg.generator_config()), PatchCritic(cfg.critic_config())
+    G, D = build_generator(cfg.generator_config()), PatchCritic(cfg.critic_config())
     G.check_size(res, res)
     opt_g = torch.optim.Adam(G.parameters(), cfg.lr, betas=cfg.betas)
     opt_d = torch.optim.Adam(D.parameters(), cfg.lr, betas=cfg.betas)
@@ -318,11 +347,14 @@ def train_stage(cfg: TrainConfig, data: str | Path, out: str | Path, *, ctx: UVC
         step, elapsed_before = int(state["step"]), float(state["elapsed"])
         if d.main:
             log.warning("resuming %s from step %d (%s)", cfg.stage, step, ckpt)
+    elif cfg.init_from:
+        _initialise(G, cfg.init_from, d)
     _broadcast(G, d)
     _broadcast(D, d)
 
     w = cfg.weights
-    perceptual = PerceptualLoss(cfg.vgg19) if (cfg.stage == "texture" and w.perceptual > 0) else None
+    textured = cfg.stage in ("texture", "texture_prior")
+    perceptual = PerceptualLoss(cfg.vgg19) if (textured and w.perceptual > 0) else None
     if perceptual is not None and not perceptual.enabled:
         perceptual = None
     layout = ctx.layout_tensor()[None]
@@ -423,12 +455,23 @@ def train_stage(cfg: TrainConfig, data: str | Path, out: str | Path, *, ctx: UVC
     summary = {"stage": cfg.stage, "data": str(data), "steps": step, "target_steps": cfg.steps, "stopped_by_time": stopped_early,
                "wall_time_s": round(elapsed_before + time.perf_counter() - t0, 1), "samples": n, "uv_res": res,
                "processes": d.world, "losses": losses, "config": asdict(cfg),
-               "perceptual": "on" if perceptual is not None else "off (no VGG-19 weights)" if cfg.stage == "texture" and w.perceptual > 0 else "not used"}
+               "perceptual": "on" if perceptual is not None else "off (no VGG-19 weights)" if textured and w.perceptual > 0 else "not used"}
     if d.main:
         from diffav.io.atomic import write_json
 
         write_json(out / f"{cfg.stage}.train.json", summary)
     return summary
+
+
+def _initialise(G: torch.nn.Module, source: str, d: Dist) -> None:
+    """Seed a new run's generator from a trained one (``shipped:<stage>`` or a .safetensors path)."""
+    from diffav.io.weights import read_weights
+
+    path = shipped_models_dir() / f"{source.split(':', 1)[1]}.safetensors" if source.startswith("shipped:") else Path(source)
+    sd, _ = read_weights(path, FORMAT, "completion model", missing="model file")
+    counts = init_from_generator(G, {k: v.float() if v.is_floating_point() else v for k, v in sd.items()})
+    if d.main:
+        log.warning("generator initialised from %s: %d tensors copied, %d widened, %d left as initialised", path, counts["copied"], counts["padded"], counts["kept"])
 
 
 def _tensorboard(folder: Path):
