@@ -175,3 +175,36 @@ def test_photo_parameters_map_through_the_one_pose_space(body):
     bent = free.clone()
     bent[knee, 0] = -1.0  # bent forwards: against the hinge
     assert torch.isfinite(p0) and space.bones.prior(bent, space.shape(st)[0]).total > p0 + 100
+
+
+def test_adam_and_cosine_decay_are_torchs_bit_for_bit():
+    """diffav.fit.adam (no torch.optim, whose first use imports torch._dynamo) takes the very
+    steps torch.optim.Adam and CosineAnnealingLR take, param groups and a grad-less leaf too."""
+    from diffav.fit.adam import Adam, CosineDecay
+
+    torch.manual_seed(0)
+    target = torch.randn(5, 3, dtype=torch.float64)
+    runs = []
+    for which in ("torch", "diffav"):
+        a = torch.zeros(5, 3, dtype=torch.float64, requires_grad=True)
+        b = torch.ones(2, requires_grad=True)  # float32 beside float64
+        idle = torch.zeros(1, requires_grad=True)  # never gets a gradient: never moves
+        groups = [{"params": [a], "lr": 0.05}, {"params": [b, idle]}]
+        if which == "torch":
+            opt = torch.optim.Adam(groups, lr=0.2)
+            sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, 30, eta_min=0.003)
+        else:
+            opt = Adam(groups, lr=0.2)
+            sched = CosineDecay(opt, 30, eta_min=0.003)
+        lrs = []
+        for _ in range(45):  # past T_max: the cosine's second half-period too
+            opt.zero_grad()
+            ((a - target).pow(4).sum() + (b.double() - 0.3).abs().sum()).backward()
+            opt.step()
+            sched.step()
+            lrs.append([g["lr"] for g in opt.param_groups])
+        runs.append((a.detach().clone(), b.detach().clone(), idle.detach().clone(), lrs))
+    (a0, b0, i0, l0), (a1, b1, i1, l1) = runs
+    assert torch.equal(a0, a1) and torch.equal(b0, b1) and torch.equal(i0, i1) and i1.item() == 0.0
+    assert l0 == l1
+    assert not torch.equal(a1, torch.zeros_like(a1))  # it did move

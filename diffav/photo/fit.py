@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from diffav.fit.adam import Adam, CosineDecay
 from diffav.fit.loop import minimise, torch_threads
 from diffav.fit.skinning import KeypointModel
 from diffav.fit.terms import SilhouetteTerm, keypoint_energy, silhouette_view
@@ -224,16 +225,16 @@ def fit_keypoints(obj: _Objective, st: FitState, cfg: FitConfig) -> FitState:
         R, t = obj.space.camera_rt(st)
         return obj.keypoint_term(obj.joints(st, local), R, t) + obj.prior_term(st, with_pose=False)
 
-    minimise(torch.optim.Adam(groups["camera"], lr=cfg.lr), cfg.camera_iters, camera_step)
+    minimise(Adam(groups["camera"], lr=cfg.lr), cfg.camera_iters, camera_step)
     st.requires_grad_(True)
     st.thickness.requires_grad_(False)  # the keypoints say nothing about clothing
-    opt = torch.optim.Adam([p for n, g in groups.items() if n != "clothing" for p in g], lr=cfg.lr)
+    opt = Adam([p for n, g in groups.items() if n != "clothing" for p in g], lr=cfg.lr)
 
     def body_step(_):
         R, t = obj.space.camera_rt(st)
         return obj.keypoint_term(obj.joints(st), R, t) + obj.prior_term(st)
 
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(cfg.keypoint_iters, 1), eta_min=cfg.lr * 0.1)
+    sched = CosineDecay(opt, max(cfg.keypoint_iters, 1), eta_min=cfg.lr * 0.1)
     minimise(opt, cfg.keypoint_iters, body_step, scheduler=sched)
     return st
 
@@ -292,7 +293,7 @@ def fit_silhouette(obj: _Objective, st: FitState, target: SilhouetteTarget, cfg:
     st.requires_grad_(True)
     groups = st.groups()
     lr = cfg.silhouette_lr
-    opt = torch.optim.Adam([{"params": groups["camera"], "lr": lr / 3}, {"params": groups["pose"] + groups["shape"], "lr": lr},
+    opt = Adam([{"params": groups["camera"], "lr": lr / 3}, {"params": groups["pose"] + groups["shape"], "lr": lr},
                             {"params": groups["clothing"], "lr": lr * cfg.clothing_lr}])
 
     def step(i):
