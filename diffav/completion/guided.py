@@ -570,16 +570,17 @@ def gain_map(table, labels, size: int) -> np.ndarray:
 
 
 def prior_network_completion(texture, labels, table, partial_texture, seen, ctx: UVContext, cfg: GuideConfig,
-                             folder=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                             folder=None, model=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:attr:`GuideConfig.prior_network`: the unseen texels from the prior-correcting texture
     generator (:mod:`diffav.completion.prior_generator`) run on the photo's colours and the guided
     labels; the seen texels the photo's, times a per-label gain to the generator's level on the
     unseen ones (as ``exposure`` "label-unseen"). Without ``texture_prior.safetensors`` in
     ``folder`` (default: the shipped models), or at another UV resolution, the guided texture,
-    labels and gains as given. -> (texture (R, R, 3), labels (R, R), gains (L, 3))."""
+    labels and gains as given; ``model``: a loaded generator instead of the folder's.
+    -> (texture (R, R, 3), labels (R, R), gains (L, 3))."""
     from diffav.completion.prior_texture import load_prior_model, prior_network_texture
 
-    model = load_prior_model(folder)
+    model = model if model is not None else load_prior_model(folder)
     if model is None or model.uv_res != ctx.resolution:
         return texture, labels, table
     net, _ = prior_network_texture(model, partial_texture, seen, labels, ctx)
