@@ -173,3 +173,17 @@ def test_prior_network_texture_and_the_guided_hook(ctx64, tmp_path, monkeypatch)
     t1, s1, _ = guided_completion(guided, net_lab, part, labels, seen, ctx64, GuideConfig())
     t0, s0, _ = guided_completion(guided, net_lab, part, labels, seen, ctx64, GuideConfig(prior_network=False))
     assert np.array_equal(s1, s0) and not np.allclose(t1, t0)
+
+
+def test_an_exported_generator_seeds_a_new_run_whole(completion_data, tmp_path):
+    # the committed fp16 file is what a later run continues from (init_from), head included
+    cfg = PRESETS["texture-prior-tiny"]
+    train_stage(replace(cfg, lr=1e-2), completion_data, tmp_path / "a", progress=False)
+    exported = StageModel.load(tmp_path / "a" / "texture_prior.safetensors", "texture_prior").generator
+    assert exported.head[-1].weight.any()
+    s = train_stage(replace(cfg, steps=0, init_from=str(tmp_path / "a" / "texture_prior.safetensors")), completion_data,
+                    tmp_path / "b", progress=False)
+    assert s["steps"] == 0
+    again = StageModel.load(tmp_path / "b" / "texture_prior.safetensors", "texture_prior").generator
+    for (n, a), b in zip(exported.state_dict().items(), again.state_dict().values()):
+        assert torch.equal(a, b), n

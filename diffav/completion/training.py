@@ -348,7 +348,7 @@ def train_stage(cfg: TrainConfig, data: str | Path, out: str | Path, *, ctx: UVC
         if d.main:
             log.warning("resuming %s from step %d (%s)", cfg.stage, step, ckpt)
     elif cfg.init_from:
-        _initialise(G, cfg.init_from, d)
+        _initialise(G, cfg.init_from, cfg.stage, d)
     _broadcast(G, d)
     _broadcast(D, d)
 
@@ -463,13 +463,17 @@ def train_stage(cfg: TrainConfig, data: str | Path, out: str | Path, *, ctx: UVC
     return summary
 
 
-def _initialise(G: torch.nn.Module, source: str, d: Dist) -> None:
+def _initialise(G: torch.nn.Module, source: str, stage: str, d: Dist) -> None:
     """Seed a new run's generator from a trained one (``shipped:<stage>`` or a .safetensors path)."""
     from diffav.io.weights import read_weights
 
     path = shipped_models_dir() / f"{source.split(':', 1)[1]}.safetensors" if source.startswith("shipped:") else Path(source)
-    sd, _ = read_weights(path, FORMAT, "completion model", missing="model file")
-    counts = init_from_generator(G, {k: v.float() if v.is_floating_point() else v for k, v in sd.items()})
+    sd, md = read_weights(path, FORMAT, "completion model", missing="model file")
+    # A generator of another stage outputs something else through its head (a texture, not a
+    # residual): that is left as initialised. One of the same stage (an exported run) is copied
+    # whole, so a committed fp16 generator continues training (without its Adam state).
+    skip = () if md.get("stage") == stage else ("head.",)
+    counts = init_from_generator(G, {k: v.float() if v.is_floating_point() else v for k, v in sd.items()}, skip=skip)
     if d.main:
         log.warning("generator initialised from %s: %d tensors copied, %d widened, %d left as initialised", path, counts["copied"], counts["padded"], counts["kept"])
 
