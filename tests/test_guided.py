@@ -298,3 +298,32 @@ def test_a_head_without_seen_hair_takes_the_top_of_the_heads_colour(ctx):
     de_top = deltaE_cie76(lab[back], np.median(lab[seen & top], 0))
     de_face = deltaE_cie76(lab[back], np.median(lab[seen & head & ~top], 0))
     assert np.median(de_top) < 3 and np.median(de_face) > 10, (np.median(de_top), np.median(de_face))
+
+
+def test_the_last_guard_holds_each_garments_unseen_median_to_the_seen_one(ctx):
+    """_hold_medians: a garment whose invented texels came out 10 ΔE off the seen ones is moved to
+    exactly max_delta_e, its own variation kept; one 3 ΔE off, and texels off the layout, stay."""
+    from diffav.completion.guided import _hold_medians
+
+    rng = np.random.default_rng(1)
+    seen = _front(ctx)
+    seg = np.where(ctx.layout, _label("upper"), 0)
+    seg[_part(ctx, "head")] = _label("hair")
+    lab = np.zeros((R, R, 3)) + rng.normal(0, 2.0, (R, R, 3)) + np.array([50.0, 10.0, 5.0])
+    unseen_up = ctx.layout & ~seen & (seg == _label("upper"))
+    unseen_hair = ctx.layout & ~seen & (seg == _label("hair"))
+    lab[unseen_up] += np.array([6.0, 8.0, 0.0])  # 10 ΔE
+    lab[unseen_hair] += np.array([0.0, 0.0, 3.0])  # 3 ΔE
+    lab[~ctx.layout] = 99.0
+    before = lab.copy()
+    _hold_medians(lab, before, seen, seg, ctx.layout, 4.0, 20)
+    for mask, want in ((unseen_up, 4.0), (unseen_hair, None)):
+        label = seg[mask][0]
+        d = np.linalg.norm(np.median(lab[mask], 0) - np.median(before[seen & (seg == label)], 0))
+        if want is None:
+            np.testing.assert_array_equal(lab[mask], before[mask])
+        else:
+            assert d == pytest.approx(want, abs=1e-9)
+            np.testing.assert_allclose(lab[mask].std(0), before[mask].std(0), rtol=1e-12)
+    np.testing.assert_array_equal(lab[seen], before[seen])
+    np.testing.assert_array_equal(lab[~ctx.layout], before[~ctx.layout])

@@ -118,6 +118,13 @@ class GuideConfig:
         the network's level on the same, seen texels), "grey" (one gain for
         the photo), "rgb" (one per channel: the exposure and the white balance) or "none" (the
         photo's colours as they are); see :func:`exposure_gain`.
+    max_delta_e: a last guard, ΔE76: where a garment's unseen texels still come out with a
+        median further than this from its seen texels' median (the score of
+        :mod:`diffav.completion.consistency`), all of them are shifted in CIELAB by the excess,
+        so the garment's invented part has the photo's colour on average and keeps its own
+        variation. 0 turns it off. Tuned on seed 30 (subjects 0-11, fits cached): subject 6's
+        white hair, mostly copied from its sky-lit top, 9.1 -> 4.7 ΔE, and its back's hair
+        ΔE00 against the truth 7.8 -> 4.8; the mean garment ΔE00 10.19 -> 10.14, PSNR the same.
     prior_network: the texture from the prior-correcting generator (``texture_prior.safetensors``
         in the model folder, :func:`prior_network_completion`) instead of the structural prior's
         colours, when that file is there. Off unless the environment sets
@@ -143,6 +150,7 @@ class GuideConfig:
     top_of_head: float = 20.0
     edge_texels: float = 0.0
     pooled_gains: tuple = ()
+    max_delta_e: float = 4.0
     prior_network: bool = field(default_factory=lambda: os.environ.get("DIFFAV_GUIDED_PRIOR_NETWORK", "0") == "1")
 
 
@@ -468,9 +476,26 @@ def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContex
         if details is not None:
             name = GARMENT_LABELS[label] if label < len(GARMENT_LABELS) else str(label)
             details[name] = {"delta_e": drift, "spread": spread, "w": w}
+    if cfg.max_delta_e > 0:
+        _hold_medians(out, L_part, seen, seg, ctx.layout, cfg.max_delta_e, cfg.min_seen)
     rgb = np.clip(lab2rgb(out), 0, 1).astype(np.float32)
     rgb[seen] = part[seen]
     return rgb
+
+
+def _hold_medians(lab, lab_seen, seen, labels, layout, max_delta_e: float, min_seen: int) -> None:
+    """In place on ``lab`` (R, R, 3): shift each label's unseen texels so that their median lies at
+    most ``max_delta_e`` (ΔE76) from the median of its seen texels in ``lab_seen``. Per-channel
+    medians move with a constant shift exactly, so the shift is the excess along their difference."""
+    unseen = layout & ~seen
+    for label in np.unique(labels[unseen]):
+        u, s = unseen & (labels == label), seen & (labels == label)
+        if s.sum() < min_seen or u.sum() < min_seen:
+            continue
+        diff = np.median(lab_seen[s], 0) - np.median(lab[u], 0)
+        d = float(np.linalg.norm(diff))
+        if d > max_delta_e:
+            lab[u] += diff * (1.0 - max_delta_e / d)
 
 
 def exposure_gain(network_texture, partial_texture, seen, layout, limits: tuple[float, float] = GAIN_LIMITS,
