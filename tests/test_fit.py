@@ -208,3 +208,47 @@ def test_adam_and_cosine_decay_are_torchs_bit_for_bit():
     assert torch.equal(a0, a1) and torch.equal(b0, b1) and torch.equal(i0, i1) and i1.item() == 0.0
     assert l0 == l1
     assert not torch.equal(a1, torch.zeros_like(a1))  # it did move
+
+
+def _square_points(x0, y0, x1, y1, step=0.5):
+    """(N, 2) float64 grid points filling the box [x0, x1] x [y0, y1] (a toy body's projection)."""
+    xs, ys = np.meshgrid(np.arange(x0, x1 + 1e-9, step), np.arange(y0, y1 + 1e-9, step))
+    return torch.from_numpy(np.stack([xs.ravel(), ys.ravel()], 1))
+
+
+def test_contour_term_is_least_on_the_mask_and_its_gradient_is_right():
+    """ContourTerm (the fit's torch-only silhouette stand-in): a toy body (a filled box of
+    points) costs least where it fills the mask exactly, more when it is too small, too big or
+    beside it; its gradient matches finite differences; and descending it grows a small box
+    out to the mask."""
+    from diffav.fit.terms import ContourTerm
+
+    mask = np.zeros((40, 40), np.float32)
+    mask[10:30, 12:28] = 1.0  # pixel centres x 12..27, y 10..29
+    term = ContourTerm(mask)
+    exact = float(term.loss(_square_points(12, 10, 27, 29)))
+    small = float(term.loss(_square_points(15, 13, 24, 26)))
+    big = float(term.loss(_square_points(8, 6, 31, 33)))
+    beside = float(term.loss(_square_points(18, 10, 33, 29)))
+    assert exact < 0.05 and min(small, big, beside) > 10 * max(exact, 0.01)
+    # The cover term is (nearly) all of "small", the spill term all of "big".
+    assert float(term.spill_distance(_square_points(15, 13, 24, 26)).abs().max()) == 0.0
+    assert float(term.spill_distance(_square_points(8, 6, 31, 33)).max()) > 3.0
+    # Gradient: finite differences of the loss in a scale about the box's centre.
+    base = _square_points(14.3, 12.2, 25.6, 27.7, step=0.7)
+    c = base.mean(0)
+
+    def f(s):
+        return term.loss(c + (base - c) * s)
+
+    s = torch.tensor([1.0], dtype=torch.float64, requires_grad=True)
+    torch.autograd.gradcheck(f, (s,), eps=1e-6, atol=1e-6)
+    # Descending the scale grows the small box towards the mask, and the loss falls.
+    s = torch.tensor([1.0], dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.SGD([s], lr=0.002)
+    first = float(f(s).detach())
+    for _ in range(60):
+        opt.zero_grad()
+        f(s).backward()
+        opt.step()
+    assert float(s.detach()) > 1.15 and float(f(s).detach()) < 0.5 * first

@@ -79,3 +79,23 @@ class CosineDecay:
                 g["lr"] = g["lr"] + (base - self.eta_min) * (1 - math.cos(math.pi / T)) / 2
             else:
                 g["lr"] = (1 + math.cos(math.pi * e / T)) / (1 + math.cos(math.pi * (e - 1) / T)) * (g["lr"] - self.eta_min) + self.eta_min
+
+
+class LinearWarmup:
+    """Every group's rate ramps up linearly to its start value over the first ``steps`` steps
+    (``base * min(1, (n + 1) / steps)`` for the n-th step), then stays. Set on construction,
+    stepped once after each optimiser step, like torch's schedules."""
+
+    def __init__(self, opt: Adam, steps: int):
+        self.opt, self.steps, self.n = opt, max(int(steps), 1), 0
+        self.base_lrs = [g["lr"] for g in opt.param_groups]
+        self._apply()
+
+    def _apply(self) -> None:
+        f = min(1.0, (self.n + 1) / self.steps)
+        for g, base in zip(self.opt.param_groups, self.base_lrs):
+            g["lr"] = base * f
+
+    def step(self) -> None:
+        self.n += 1
+        self._apply()

@@ -86,3 +86,64 @@ class SilhouetteTerm:
     def iou(self, sil: torch.Tensor) -> float:
         a, b = sil.detach() > 0.5, self.target > 0.5
         return float((a & b).sum()) / max(float((a | b).sum()), 1.0)
+
+
+class ContourTerm:
+    """A torch-only stand-in for :class:`SilhouetteTerm`: how far a body's projected vertices
+    are from filling a target mask, without rendering. Cheap (no Mitsuba scene, no
+    acceleration structure to rebuild), so a fit can do most of its moving against it and keep
+    the exact, noisy silhouette for the end.
+
+    Two one-sided terms, each about "pixels of outline mismatch" (a boundary off by ``d`` pixels
+    along ``L`` pixels costs about ``L d``, as the exact term's mismatched area does):
+
+    - cover: each pixel on the mask's inner contour, by its distance to the nearest projected
+      vertex beyond ``tau`` (a contour pixel the body covers has a vertex within a pixel or so:
+      the body's vertices are about a pixel apart at the fits' silhouette sizes);
+    - spill: each vertex outside the mask, by ``1 - exp(-d / sigma) + d / far`` of its distance
+      ``d`` to the mask (distance transform, bilinear), times the pixels a vertex stands for:
+      a band of outside vertices ``d`` deep pulls about as hard as an uncovered one; ``far``
+      still pulls limbs that are far out.
+
+    Args:
+        target: (h, w) float mask in [0, 1] at the render's size (> 0.5: the person).
+        sigma, tau, far: pixels (see above).
+    """
+
+    def __init__(self, target: np.ndarray, sigma: float = 1.5, tau: float = 0.0, far: float = 50.0):
+        import cv2
+
+        inside = np.asarray(target) > 0.5
+        self.shape = inside.shape
+        self.sigma, self.tau, self.far = sigma, tau, far
+        # distance (pixels) of every outside pixel to the nearest person pixel; 0 on the person
+        dist = cv2.distanceTransform((~inside).astype(np.uint8), cv2.DIST_L2, 5)
+        self.distance = torch.from_numpy(dist.astype(np.float32))[None, None]
+        edge = inside & ~cv2.erode(inside.astype(np.uint8), np.ones((3, 3), np.uint8), borderValue=0).astype(bool)
+        ys, xs = np.nonzero(edge)
+        self.contour = torch.from_numpy(np.stack([xs, ys], 1).astype(np.float32))  # (C, 2) pixel centres
+        self.area = float(max(inside.sum(), 1))
+
+    def spill_distance(self, px: torch.Tensor) -> torch.Tensor:
+        """(V,) distance (pixels) of points px (V, 2) to the mask, 0 inside (bilinear; clamped at the border)."""
+        h, w = self.shape
+        g = torch.stack([(px[:, 0] + 0.5) / w * 2 - 1, (px[:, 1] + 0.5) / h * 2 - 1], -1)
+        d = torch.nn.functional.grid_sample(self.distance.to(px.dtype), g[None, None], mode="bilinear", padding_mode="border",
+                                            align_corners=False)
+        return d[0, 0, 0]
+
+    def loss(self, px: torch.Tensor) -> torch.Tensor:
+        """Outline mismatch of projected vertices px (V, 2) (pixels of the target), over the
+        target's area (the units of :meth:`SilhouetteTerm.loss`)."""
+        from scipy.spatial import cKDTree
+
+        d = self.spill_distance(px)
+        per_vertex = self.area / max(px.shape[0] / 2, 1.0)  # front and back both project
+        spill = (1 - torch.exp(-d / self.sigma) + d / self.far).sum() * per_vertex
+        if len(self.contour):
+            _, nearest = cKDTree(px.detach().cpu().numpy()).query(self.contour.numpy())
+            gap = (self.contour.to(px.dtype) - px[torch.from_numpy(nearest)]).norm(dim=-1)
+            cover = torch.relu(gap - self.tau).sum()
+        else:
+            cover = px.sum() * 0.0
+        return (spill + cover) / self.area

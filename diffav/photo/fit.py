@@ -17,10 +17,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from diffav.fit.adam import Adam, CosineDecay
+from diffav.fit.adam import Adam, CosineDecay, LinearWarmup
 from diffav.fit.loop import minimise, torch_threads
 from diffav.fit.skinning import KeypointModel
-from diffav.fit.terms import SilhouetteTerm, keypoint_energy, silhouette_view
+from diffav.fit.terms import (
+    ContourTerm,
+    SilhouetteTerm,
+    keypoint_energy,
+    silhouette_view,
+)
 from diffav.photo.prior import FitState, PhotoSpace
 from diffav.render.camera import Camera, project_points
 
@@ -39,7 +44,15 @@ class FitConfig:
     Attributes:
         camera_iters: keypoint iterations on the camera and global orientation alone.
         keypoint_iters: keypoint iterations on everything.
-        silhouette_iters: differentiable-silhouette iterations (0: keypoints only).
+        silhouette_iters: iterations against the person mask in all (0: keypoints only): the
+            first against the torch-only :class:`~diffav.fit.terms.ContourTerm`, the last
+            ``exact_iters`` against Mitsuba's differentiable silhouette (0.05 against 0.25 s an
+            iteration on 2 cores), one Adam through both.
+        exact_iters: of those, the ones through Mitsuba (at most ``silhouette_iters``).
+        silhouette_warmup: the silhouette stage's step sizes ramp up linearly over this many
+            iterations. Adam's first steps move every parameter by about the full step size
+            whatever the size of its gradient; from the keypoint fit's optimum that jolted the
+            pose (ryota.png: loss 38 -> 91 after one step, 20 iterations to get back).
         silhouette_res: long side of the silhouette renders, pixels.
         spp: samples per pixel of the silhouette renders.
         keypoint_sigma: keypoint noise, as a fraction of the person's height in pixels.
@@ -50,6 +63,9 @@ class FitConfig:
         silhouette_lr: Adam step size of the silhouette stage (the camera's is a third of it).
         clothing: fit a clothing thickness per body part to the silhouette (the bare body then
             need not grow fat to fill a loose jacket); clothing_lr: its step, relative (metres).
+        shape_lr: the phenotypes' step in the silhouette stage, relative: the mask moves the
+            weight phenotype a long way from the keypoints' guess (ryota.png: -0.34), which at
+            the pose's step took most of the stage.
         silhouette_pad: the silhouette renders cover only the person's window, the bounding
             box of the mask and of the keypoint stage's body, grown by this fraction of the
             render's long side, its sides rounded up to eighths of it (None: the whole photo).
@@ -63,6 +79,8 @@ class FitConfig:
     camera_iters: int = 60
     keypoint_iters: int = 200
     silhouette_iters: int = 40
+    exact_iters: int = 20
+    silhouette_warmup: int = 5
     silhouette_res: int = 160
     spp: int = 2
     keypoint_sigma: float = 0.01
@@ -71,7 +89,8 @@ class FitConfig:
     lr: float = 0.03
     silhouette_lr: float = 0.015
     clothing: bool = True
-    clothing_lr: float = 0.1
+    clothing_lr: float = 0.3
+    shape_lr: float = 3.0
     silhouette_pad: float | None = 0.06
     torch_threads: int | None = 1
 
@@ -281,6 +300,14 @@ class SilhouetteTarget(SilhouetteTerm):
         mesh, split = body_render_mesh(v, body.faces.cpu().numpy(), body.uv.cpu().numpy(), body.uv_faces.cpu().numpy(), name="fitbody")
         super().__init__(mesh, split, cam, target, spp)
         self.R0 = torch.from_numpy(R0)
+        self.contour = ContourTerm(target)
+        self.K = torch.from_numpy(cam.K)
+
+    def contour_loss(self, vertices: torch.Tensor, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """:class:`~diffav.fit.terms.ContourTerm` of world vertices (V, 3) seen by camera (R, t),
+        in the units of :meth:`loss`."""
+        px = project(vertices @ R.T + t, self.K.to(vertices.dtype), torch.eye(3, dtype=vertices.dtype), torch.zeros(3, dtype=vertices.dtype))
+        return self.contour.loss(px)
 
     def render(self, vertices: torch.Tensor, R: torch.Tensor, t: torch.Tensor, seed: int = 0) -> torch.Tensor:
         """(h, w, 1) silhouette of world vertices (V, 3) seen by camera (R, t)."""
@@ -289,25 +316,37 @@ class SilhouetteTarget(SilhouetteTerm):
 
 
 def fit_silhouette(obj: _Objective, st: FitState, target: SilhouetteTarget, cfg: FitConfig) -> tuple[FitState, list[float]]:
-    """Everything against silhouette + keypoints + priors; returns the state and the loss curve."""
+    """Everything against silhouette + keypoints + priors (the contour term first, then the
+    exact silhouette; see :class:`FitConfig`); returns the state and the loss curve (of the
+    exact iterations, or of the contour ones when there are none)."""
     st.requires_grad_(True)
     groups = st.groups()
     lr = cfg.silhouette_lr
-    opt = Adam([{"params": groups["camera"], "lr": lr / 3}, {"params": groups["pose"] + groups["shape"], "lr": lr},
-                            {"params": groups["clothing"], "lr": lr * cfg.clothing_lr}])
+    opt = Adam([{"params": groups["camera"], "lr": lr / 3}, {"params": groups["pose"], "lr": lr},
+                {"params": groups["shape"], "lr": lr * cfg.shape_lr}, {"params": groups["clothing"], "lr": lr * cfg.clothing_lr}])
+    exact = min(cfg.exact_iters, cfg.silhouette_iters)
+    first_exact = cfg.silhouette_iters - exact
+    contour_values: list[float] = []
 
     def step(i):
         # body(...).vertices and .joints with one skinning (the clothed one; KeypointModel.with_vertices)
         vertices, joints = obj.keypoint_model.with_vertices(obj.space.pose(st), obj.space.shape(st),
                                                            obj.space.offsets(st) if cfg.clothing else None)
         R, t = obj.space.camera_rt(st)
-        sil = target.render(vertices[0], R, t, seed=i)
-        return cfg.silhouette_weight * target.loss(sil) * 100.0 + obj.keypoint_term(joints[0], R, t) + obj.prior_term(st)
+        rest = obj.keypoint_term(joints[0], R, t) + obj.prior_term(st)
+        if i < first_exact:
+            loss = cfg.silhouette_weight * target.contour_loss(vertices[0], R, t) * 100.0 + rest
+            contour_values.append(float(loss.detach()))
+            return loss, float("inf")  # ranked out: the best state is one the exact silhouette saw
+        sil = target.render(vertices[0], R, t, seed=i - first_exact)
+        return cfg.silhouette_weight * target.loss(sil) * 100.0 + rest
 
     start = st.detached()
+    trace = minimise(opt, cfg.silhouette_iters, step, snapshot=st.detached, scheduler=LinearWarmup(opt, cfg.silhouette_warmup))
+    if not exact:  # the contour term is deterministic: its last state is its best
+        return st.detached(), contour_values
     # The best state rendered: noisy renders make the last one no better.
-    trace = minimise(opt, cfg.silhouette_iters, step, snapshot=st.detached)
-    return (start if trace.best is None else trace.best), trace.values
+    return (start if trace.best is None else trace.best), trace.values[first_exact:]
 
 
 def surface_iou(vertices: np.ndarray, body, camera, mask: np.ndarray) -> float:
