@@ -309,6 +309,25 @@ def test_person_window_and_texel_footprint():
     np.testing.assert_allclose(seen[4:6, 2:4], 0.5)
 
 
+def test_refinement_gives_each_garment_the_photos_exposure():
+    """exposure_gains: per label, the median ratio of photo to prediction over its samples (a few
+    outliers do not move it), clipped; label 0, and labels with too few samples, keep 1."""
+    from diffav.photo.refine import exposure_gains
+
+    rng = np.random.default_rng(0)
+    labels = np.repeat([0, 2, 3, 4], [300, 300, 300, 10])
+    ratio = np.ones((len(labels), 3)) + rng.normal(0, 0.01, (len(labels), 3))
+    ratio[labels == 0] = 3.0
+    ratio[labels == 2] *= 0.6
+    ratio[labels == 3] *= np.array([1.5, 1.4, 5.0])  # blue beyond the limit
+    ratio[labels == 3][:20] = 50.0  # outliers
+    ratio[labels == 4] = 1.8
+    g = exposure_gains(ratio, labels, 6, min_samples=100)
+    np.testing.assert_allclose(g[2], 0.6, atol=0.01)
+    np.testing.assert_allclose(g[3], [1.5, 1.4, 2.0], atol=0.02)
+    np.testing.assert_array_equal(g[[0, 1, 4, 5]], 1.0)
+
+
 def test_surface_phase_tightens_the_outline(synth, fitted, body, pre_refine):
     """Per-vertex offsets moved by the differentiable silhouette raise the outline's IoU with
     the mask; most vertices stay put (median change under 3 mm) and none moves far."""

@@ -33,6 +33,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
+from diffav.core.labels import GARMENT_LABELS
+
+# Not torch.optim: its first step imports all of torch._dynamo (about 3 s), see diffav.fit.adam.
+from diffav.fit.adam import Adam
 from diffav.fit.loop import minimise, torch_threads
 from diffav.fit.terms import SilhouetteTerm, laplacian_energy, silhouette_view
 
@@ -49,8 +53,9 @@ class RefineConfig:
     texture_iters: texture solver steps. shading_spp: samples per pixel of the white shading
         render. texture_supersample: sub-pixel samples per side in the texture solve.
     anchor: weight holding unseen texels to the completion. seen_weight: the pixel-area footprint
-        at which a texel counts as fully seen.
-    torch_threads: torch's intra-op threads in the geometry phases (None: leave them); see
+        at which a texel counts as fully seen. carry_exposure: first give each garment the
+        exposure the photo asks of it (:func:`exposure_gains`), unseen texels included.
+    torch_threads: torch's intra-op threads in every phase (None: leave them); see
         :func:`diffav.fit.loop.torch_threads` (small ops: one is faster on 2 cores).
     """
 
@@ -71,6 +76,7 @@ class RefineConfig:
     anchor: float = 1.0
     seen_weight: float = 0.25
     texture_supersample: int = 3
+    carry_exposure: bool = True
     torch_threads: int | None = 1
 
 
@@ -122,7 +128,7 @@ def refine_geometry(avatar, mask: np.ndarray, fit, body, cfg: RefineConfig):
     R, t = torch.from_numpy(cam.R), torch.from_numpy(cam.t)
     offsets0 = torch.from_numpy(avatar.offsets)[None].to(body.dtype)
     shape = torch.from_numpy(avatar.shape)[None].to(body.dtype)
-    opt = torch.optim.Adam([{"params": [d_rot, d_t], "lr": cfg.lr_camera}, {"params": st.groups()["pose"], "lr": cfg.lr_pose},
+    opt = Adam([{"params": [d_rot, d_t], "lr": cfg.lr_camera}, {"params": st.groups()["pose"], "lr": cfg.lr_pose},
                             {"params": [d_thick], "lr": cfg.lr_thickness}])
     std = cfg.correction_std
 
@@ -177,7 +183,7 @@ def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
     shape = torch.from_numpy(avatar.shape)[None].to(body.dtype)
     pose = torch.from_numpy(avatar.pose)[None].to(body.dtype)
     d = torch.zeros(len(avatar.offsets), dtype=body.dtype, requires_grad=True)
-    opt = torch.optim.Adam([d], lr=cfg.lr_surface)
+    opt = Adam([d], lr=cfg.lr_surface)
     # The Laplacian is scaled to the pixel size: a bump one pixel wide costs as much as it gains.
     px = abs(float(cam.t[2])) / float(cam.K[0, 0])
     ious = []
@@ -273,8 +279,11 @@ def refine_texture(avatar, photo_srgb: np.ndarray, mask: np.ndarray, camera, vis
     seen = texel_footprint(uv_np, np.full(len(uv_np), 1.0 / (k * k)), T)
     partial_seen = cv2.resize(visible.astype(np.float32), (T, T), interpolation=cv2.INTER_LINEAR)
     free = torch.from_numpy(np.maximum(np.clip(seen / cfg.seen_weight, 0, 1), partial_seen).clip(0, 1).astype(np.float32))[None, None]
-    tex = tex0.clone().requires_grad_(True)
     n = int(use_px.sum())
+    gains = None
+    if cfg.carry_exposure:
+        tex0, gains = _carry_exposure(tex0, grid, owner, S, target, alpha[use_px], avatar.segmentation, n)
+    tex = tex0.clone().requires_grad_(True)
 
     def step(_):
         col = torch.nn.functional.grid_sample(tex, grid, mode="bilinear", align_corners=False)[0, :, 0].T  # (N, 3)
@@ -286,10 +295,55 @@ def refine_texture(avatar, photo_srgb: np.ndarray, mask: np.ndarray, camera, vis
         with torch.no_grad():
             tex.clamp_(0.0, 1.0)
 
-    trace = minimise(torch.optim.Adam([tex], lr=0.05), cfg.texture_iters, step, after_step=clamp)
+    trace = minimise(Adam([tex], lr=0.05), cfg.texture_iters, step, after_step=clamp)
     first, last = (trace.first, trace.last) if trace.values else (float("nan"), float("nan"))
     out = np.clip(linear_to_srgb(tex.detach()[0].permute(1, 2, 0).numpy()), 0.0, 1.0).astype(np.float32)
-    return out, {"pixels": n, "texture_loss_first": first, "texture_loss_last": last, "texture_supersample": k}
+    info = {"pixels": n, "texture_loss_first": first, "texture_loss_last": last, "texture_supersample": k}
+    if gains is not None:
+        info["exposure_gains"] = {GARMENT_LABELS[i]: [round(float(x), 4) for x in g] for i, g in enumerate(gains) if (g != 1).any()}
+    return out, info
+
+
+def _carry_exposure(tex0, grid, owner, S, target, alpha, labels, n: int):
+    """The completion's texture (1, 3, T, T) linear, each garment label times its
+    :func:`exposure_gains`, measured on the pixels the avatar covers whole (``alpha`` (n,) > 0.9).
+
+    Why: the solve gives the seen texels the albedo that re-renders the photo under the check's
+    even light, while the completion gave every texel its own exposure (the guided completion's
+    gain per label, the networks' albedo). Anchoring the unseen texels to that texture left a seam
+    between the two: on a tuning photo (seed 30, subject 1) the refined skin's seen and unseen
+    medians lay 19.7 ΔE apart (upper 10.2, lower 11.8). So the exposure the photo asks of each
+    garment is carried to all of its texels first, and the solve starts (and anchors) there."""
+    import cv2
+
+    with torch.no_grad():
+        col = torch.nn.functional.grid_sample(tex0, grid, mode="bilinear", align_corners=False)[0, :, 0].T
+        pred = torch.zeros(n, 3).index_add_(0, owner, S * col)
+    whole = torch.from_numpy(alpha > 0.9)
+    ok = whole[owner] & (pred[owner] > 0.01).all(1)
+    ratio = (target[owner] / pred[owner].clamp_min(1e-4))[ok].numpy()
+    R = labels.shape[0]
+    g = grid[0, 0][ok]  # texel of each sample at the labels' resolution (nearest)
+    cols = ((g[:, 0] + 1) / 2 * R).long().clamp(0, R - 1).numpy()
+    rows = ((g[:, 1] + 1) / 2 * R).long().clamp(0, R - 1).numpy()
+    gains = exposure_gains(ratio, np.asarray(labels)[rows, cols], len(GARMENT_LABELS))
+    T = tex0.shape[-1]
+    big = cv2.resize(np.asarray(labels).astype(np.uint8), (T, T), interpolation=cv2.INTER_NEAREST)
+    per_texel = torch.from_numpy(gains[big]).permute(2, 0, 1)[None]
+    return (tex0 * per_texel).clamp(0.0, 1.0), gains
+
+
+def exposure_gains(ratio, sample_labels, num_labels: int, min_samples: int = 200, limits=(0.5, 2.0)) -> np.ndarray:
+    """(L, 3) linear-RGB gain per garment label: the median, over the label's samples, of how much
+    brighter the photo is than the completion's texture predicts there (``ratio`` (N, 3), one row
+    per sample, ``sample_labels`` (N,)); 1 for labels with fewer than ``min_samples`` samples and
+    for label 0 (background); clipped to ``limits``."""
+    gains = np.ones((num_labels, 3), np.float32)
+    for label in range(1, num_labels):
+        on = sample_labels == label
+        if on.sum() >= min_samples:
+            gains[label] = np.clip(np.median(ratio[on], 0), *limits)
+    return gains
 
 
 def refine_avatar(avatar, partial, photo, mask: np.ndarray, fit, body, cfg: RefineConfig | None = None, check_spp: int = 16) -> Refined:
@@ -326,7 +380,11 @@ def refine_avatar(avatar, partial, photo, mask: np.ndarray, fit, body, cfg: Refi
         fit = replace(fit, clothed_vertices=vertices)
     info["geometry_seconds"] = round(time.perf_counter() - t0, 3)
     t1 = time.perf_counter()
-    texture, tinfo = refine_texture(avatar, photo.srgb, mask, fit.camera, partial.visibility, cfg)
+    # One torch thread here too: the solve's gather and scatter are small, and two threads that
+    # wait on each other took 20-27 s instead of 6-15 s when the machine's two cores were busy
+    # (the same texture bit for bit).
+    with torch_threads(cfg.torch_threads):
+        texture, tinfo = refine_texture(avatar, photo.srgb, mask, fit.camera, partial.visibility, cfg)
     info.update(tinfo)
     info["texture_seconds"] = round(time.perf_counter() - t1, 3)
     avatar = replace(avatar, texture=texture)
