@@ -252,3 +252,29 @@ def test_contour_term_is_least_on_the_mask_and_its_gradient_is_right():
         f(s).backward()
         opt.step()
     assert float(s.detach()) > 1.15 and float(f(s).detach()) < 0.5 * first
+
+
+def test_silhouette_term_built_in_the_background_renders_the_same(backend):
+    """SilhouetteTerm(background=True) (its renderer built and warmed up on a worker thread
+    while the fit iterates on torch-only terms) gives the very image and vertex gradient of one
+    built in the foreground, and its first render waits for the build."""
+    from conftest import quad_mesh
+
+    from diffav.core.mesh import split_uv_seams
+    from diffav.fit.terms import SilhouetteTerm
+    from diffav.render.camera import Camera, intrinsics, look_at
+
+    mesh = quad_mesh(4)
+    split = split_uv_seams(mesh.faces, mesh.faces)
+    R, t = look_at([0.1, 0.05, 2.0], [0, 0, 0])
+    cam = Camera(intrinsics(32, 32, 40), R, t, 32, 32)
+    target = np.zeros((32, 32), np.float32)
+    target[8:20, 10:24] = 1.0
+    out = []
+    for background in (False, True):
+        term = SilhouetteTerm(mesh, split, cam, target, 4, warm=mesh.vertices * 1.01 if background else None, background=background)
+        v = torch.from_numpy(mesh.vertices.copy()).requires_grad_(True)
+        loss = term.loss(term.render(v, seed=3))
+        loss.backward()
+        out.append((float(loss.detach()), v.grad.clone()))
+    assert out[0][0] == out[1][0] and torch.equal(out[0][1], out[1][1]) and out[0][1].abs().sum() > 0

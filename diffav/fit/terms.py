@@ -65,15 +65,47 @@ class SilhouetteTerm:
         mesh, split: the :class:`~diffav.core.mesh.RenderMesh` and its seam split.
         camera: the renderer's (fixed) camera. target: (h, w) float mask at its size.
         spp: samples per pixel.
+        warm: (V, 3) vertices (the original mesh's, the renderer's world frame) to render once,
+            forward and backward, as soon as the renderer is built: the first render of a scene
+            loads (or compiles) Dr.Jit's kernels and builds its first acceleration structure,
+            about 1 s on 2 cores. None: no warm-up.
+        background: build (and warm) the renderer on a worker thread; the first :meth:`render`
+            waits for it. A fit can meanwhile iterate on torch-only terms on the other core.
     """
 
-    def __init__(self, mesh, split, camera, target: np.ndarray, spp: int):
-        from diffav.render.bridge import DiffRenderConfig, DiffRenderer
-
-        self.renderer = DiffRenderer(mesh, camera, config=DiffRenderConfig(spp=spp, mode="silhouette"))
+    def __init__(self, mesh, split, camera, target: np.ndarray, spp: int, warm: np.ndarray | None = None,
+                 background: bool = False):
         self.index = torch.from_numpy(split.vertex_index)
         self.target = torch.from_numpy(np.ascontiguousarray(target, dtype=np.float32))[..., None]
         self.area = self.target.sum().clamp(min=1.0)
+        self._renderer = self._pool = self._pending = None
+        if background:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="diffav-silhouette")
+            self._pending = self._pool.submit(self._build, mesh, camera, spp, warm)
+        else:
+            self._renderer = self._build(mesh, camera, spp, warm)
+
+    def _build(self, mesh, camera, spp: int, warm: np.ndarray | None):
+        from diffav.render.bridge import DiffRenderConfig, DiffRenderer
+
+        renderer = DiffRenderer(mesh, camera, config=DiffRenderConfig(spp=spp, mode="silhouette"))
+        if warm is not None:
+            v = torch.as_tensor(np.asarray(warm, np.float32))[self.index].requires_grad_(True)
+            renderer(v, seed=2**31 - 1).sum().backward()
+        return renderer
+
+    @property
+    def renderer(self):
+        """The :class:`~diffav.render.bridge.DiffRenderer` (waits for a background build)."""
+        if self._renderer is None:
+            try:
+                self._renderer = self._pending.result()
+            finally:
+                self._pool.shutdown()
+                self._pool = self._pending = None
+        return self._renderer
 
     def render(self, vertices: torch.Tensor, seed: int = 0) -> torch.Tensor:
         """(h, w, 1) coverage of the mesh's vertices (V, 3) (the renderer camera's world frame)."""

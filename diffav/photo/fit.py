@@ -270,9 +270,11 @@ class SilhouetteTarget(SilhouetteTerm):
     by the camera being fitted."""
 
     def __init__(self, body, mask: np.ndarray, K: np.ndarray, res: int, spp: int, pad: float | None = None,
-                 around: np.ndarray | None = None):
-        """``pad``: render only the window of the mask and of ``around`` (N, 3) points in the
-        fitted camera's frame (the body), grown by ``pad`` of the long side (None: everything)."""
+                 around: np.ndarray | None = None, background: bool = False):
+        """``pad``: render only the window of the mask and of ``around`` (V, 3) points in the
+        fitted camera's frame (the body's vertices), grown by ``pad`` of the long side (None:
+        everything); ``around`` also warms the renderer up (see
+        :class:`~diffav.fit.terms.SilhouetteTerm`, as ``background``)."""
         from diffav.core.mesh import body_render_mesh
         from diffav.photo.inputs import person_window
 
@@ -298,7 +300,9 @@ class SilhouetteTarget(SilhouetteTerm):
         with torch.no_grad():
             v = body().vertices[0].cpu().numpy()
         mesh, split = body_render_mesh(v, body.faces.cpu().numpy(), body.uv.cpu().numpy(), body.uv_faces.cpu().numpy(), name="fitbody")
-        super().__init__(mesh, split, cam, target, spp)
+        # R0^T p: the renderer's frame (R0 is symmetric); a warm-up only pays where it overlaps
+        warm = None if around is None or not background else np.asarray(around) @ R0
+        super().__init__(mesh, split, cam, target, spp, warm=warm, background=background)
         self.R0 = torch.from_numpy(R0)
         self.contour = ContourTerm(target)
         self.K = torch.from_numpy(cam.K)
@@ -401,7 +405,9 @@ def _fit_body(body, keypoints, K, width, height, mask, cut_off, cfg: FitConfig) 
     if mask is not None and cfg.silhouette_iters > 0:
         t1 = time.perf_counter()
         pc = out.vertices[0].double().numpy() @ cam.R.T + cam.t
-        target = SilhouetteTarget(body, mask, K, cfg.silhouette_res, cfg.spp, cfg.silhouette_pad, pc)
+        # Mitsuba's set-up and first render on the other core while the contour iterations run
+        overlap = 0 < min(cfg.exact_iters, cfg.silhouette_iters) < cfg.silhouette_iters
+        target = SilhouetteTarget(body, mask, K, cfg.silhouette_res, cfg.spp, cfg.silhouette_pad, pc, background=overlap)
         st, curve = fit_silhouette(obj, st, target, cfg)
         seconds["silhouette"] = round(time.perf_counter() - t1, 3)
         metrics["silhouette_loss"] = {"first": curve[0], "last": curve[-1]}
