@@ -481,6 +481,20 @@ def test_pose_and_reshape_options_checked_first(tmp_path, body):
         load_pose_frames(tmp_path / "nope.json", None)
 
 
+def test_the_job_runs_torch_on_the_threads_it_is_given(tmp_path):
+    """Stages hold torch to the configured threads inside each stage and restore them after;
+    --torch-threads 0 is bad input."""
+    from diffav.photo.pipeline import PhotoAvatarConfig, Stages
+
+    before = torch.get_num_threads()
+    st = Stages(False, 2, torch_threads=1)
+    assert st.run("a", torch.get_num_threads) == 1
+    assert torch.get_num_threads() == before
+    assert Stages(False, 1).run("b", torch.get_num_threads) == before
+    with pytest.raises(InputError, match="--torch-threads"):
+        PhotoAvatarConfig(photo=str(tmp_path / "x.png"), torch_threads=0).validate()
+
+
 def test_anny_shipped_t_pose_raises_the_arms(body):
     from diffav.anim.pose import load_pose_frames, shipped_poses
 

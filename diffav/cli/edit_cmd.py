@@ -115,6 +115,7 @@ def edit_command(cfg) -> int:
     from diffav.edit.folder import check_same_resolution, garment_label, read_avatar
     from diffav.edit.length import check_length
     from diffav.edit.writer import FilmSettings, write_edit
+    from diffav.fit.loop import torch_threads
 
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
@@ -146,28 +147,31 @@ def edit_command(cfg) -> int:
             raise InputError(f"--frames must be at least 2, got {cfg.frames}")
         _check_output(cfg)
         before = [("before", av)]
-    t0 = time.perf_counter()
-    body = default_body()
-    completer = Completer.load(models)
-    length_model = ops.load_length_model(models / "length.safetensors") if isinstance(cfg, EditLength) else None
-    timings["load"] = round(time.perf_counter() - t0, 3)
-
-    t0 = time.perf_counter()
-    if isinstance(cfg, EditTexture):
-        result = ops.texture_edit(av, cfg.garment, sample, cfg.scale, completer, body)
-    elif isinstance(cfg, EditSwap):
-        result = ops.swap_edit(av, other, cfg.garment, completer)
-    else:
-        result = ops.length_edit(av, sleeve, legs, completer, length_model, body)
-    timings["edit"] = round(time.perf_counter() - t0, 3)
-    film = FilmSettings(cfg.views, cfg.res, cfg.spp)
-    if isinstance(cfg, EditLength) and cfg.animate:
-        from diffav.edit.animate import length_frames
+    # One torch thread: the networks' tensors are small, and on 2 cores torch's second thread
+    # spins while Dr.Jit renders (see PhotoAvatarConfig.torch_threads).
+    with torch_threads(1):
+        t0 = time.perf_counter()
+        body = default_body()
+        completer = Completer.load(models)
+        length_model = ops.load_length_model(models / "length.safetensors") if isinstance(cfg, EditLength) else None
+        timings["load"] = round(time.perf_counter() - t0, 3)
 
         t0 = time.perf_counter()
-        extra = length_frames(av, sleeve, legs, completer, length_model, body, film, cfg.frames)
-        timings["animate"] = round(time.perf_counter() - t0, 3)
-    paths = write_edit(cfg.out, body, result, before, film, timings, extra)
+        if isinstance(cfg, EditTexture):
+            result = ops.texture_edit(av, cfg.garment, sample, cfg.scale, completer, body)
+        elif isinstance(cfg, EditSwap):
+            result = ops.swap_edit(av, other, cfg.garment, completer)
+        else:
+            result = ops.length_edit(av, sleeve, legs, completer, length_model, body)
+        timings["edit"] = round(time.perf_counter() - t0, 3)
+        film = FilmSettings(cfg.views, cfg.res, cfg.spp)
+        if isinstance(cfg, EditLength) and cfg.animate:
+            from diffav.edit.animate import length_frames
+
+            t0 = time.perf_counter()
+            extra = length_frames(av, sleeve, legs, completer, length_model, body, film, cfg.frames)
+            timings["animate"] = round(time.perf_counter() - t0, 3)
+        paths = write_edit(cfg.out, body, result, before, film, timings, extra)
     timings["total"] = round(time.perf_counter() - t_start, 3)
     print(f"edited avatar: {cfg.out} ({result.info['edit']}, {int(result.changed.sum())} texels changed, {timings['total']:.1f} s)")
     print(f"report: {paths['report']}")

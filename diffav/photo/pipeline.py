@@ -82,6 +82,11 @@ class PhotoAvatarConfig:
         reshape: phenotype changes to animate, e.g. 'weight=0.9,height=0.3'; None: none.
         animation: animation format: gif or mp4 (mp4 needs diffav[video]).
         progress: show a progress bar.
+        torch_threads: torch's intra-op threads in every stage (None: torch's default, one per
+            core). One by default: the job's tensors are small, and on 2 cores torch's second
+            thread spins after each op while Dr.Jit renders on the same cores; with the machine
+            busy, the completion networks took 1.7-5.0 s on two threads and 0.1-0.2 s on one
+            (the same output).
     """
 
     photo: str = ""
@@ -113,6 +118,7 @@ class PhotoAvatarConfig:
     reshape: str | None = None
     animation: str = "gif"
     progress: bool = True
+    torch_threads: int | None = 1
 
     def validate(self) -> PhotoAvatarConfig:
         if not self.photo:
@@ -121,6 +127,8 @@ class PhotoAvatarConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
                 raise InputError(f"--{name.replace('_', '-')} must be a positive integer, got {v!r}")
+        if self.torch_threads is not None and (isinstance(self.torch_threads, bool) or not isinstance(self.torch_threads, int) or self.torch_threads <= 0):
+            raise InputError(f"--torch-threads must be a positive integer, got {self.torch_threads!r}")
         for name in ("refine_iters", "refine_surface_iters", "keypoint_iters", "silhouette_iters", "views"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
@@ -147,16 +155,20 @@ class PhotoAvatarConfig:
 class Stages:
     """Times the stages and moves a progress bar."""
 
-    def __init__(self, progress: bool, total: int, desc: str = "avatar"):
+    def __init__(self, progress: bool, total: int, desc: str = "avatar", torch_threads: int | None = None):
         from tqdm import tqdm
 
         self.seconds: dict[str, float] = {}
         self.bar = tqdm(total=total, desc=desc, unit="stage", disable=not progress)
+        self.torch_threads = torch_threads
 
     def run(self, name: str, fn, *args, **kwargs):
+        from diffav.fit.loop import torch_threads
+
         self.bar.set_postfix_str(name)
         t0 = time.perf_counter()
-        result = fn(*args, **kwargs)
+        with torch_threads(self.torch_threads):
+            result = fn(*args, **kwargs)
         self.seconds[name] = round(self.seconds.get(name, 0.0) + time.perf_counter() - t0, 3)
         self.bar.update(1)
         return result
@@ -460,7 +472,7 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
         from diffav.photo.animate import parse_reshape
 
         parse_reshape(cfg.reshape)
-    st = Stages(cfg.progress, 12 + bool(cfg.refine) + bool(report))
+    st = Stages(cfg.progress, 12 + bool(cfg.refine) + bool(report), torch_threads=cfg.torch_threads)
     timings: dict[str, float] = {}
     try:
         photo = st.run("inputs", load_photo, cfg.photo, cfg.max_side)
