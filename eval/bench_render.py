@@ -134,6 +134,10 @@ def main():
     if "diff" in parts:
         import torch
 
+        # As the jobs run it (PhotoAvatarConfig.torch_threads): torch's second thread would spin
+        # beside Dr.Jit's threads on a 2-core machine, and slow the renders it is timing.
+        torch.set_num_threads(1)
+
         from diffav.body import default_body
         from diffav.core.mesh import body_render_mesh
         from diffav.render.bridge import DiffRenderConfig, DiffRenderer
@@ -169,7 +173,7 @@ def main():
             t = timed(step, max(reps, 3) + 2)
             tgt, ok = ("< 0.5 s", "yes" if t < 0.5 else "no") if integ == "direct_projective" and mode == "rgb" and det else ("", "")
             backward = "backward deterministic (its scattering traversal on 1 thread), the default" if det else "backward on all threads (deterministic=False)"
-            row("differentiable fwd+bwd (body incl.)", f"256² 2 spp {integ} {mode}, guiding={guiding}, {backward}", t, "s", tgt, ok)
+            row("differentiable fwd+bwd (body incl.)", f"256² 2 spp {integ} {mode}, guiding={guiding}, {backward}, torch 1 thread", t, "s", tgt, ok)
 
         # The price of determinism: the two rgb cases again, alternating step by step (this shared
         # machine's speed drifts), medians of each.
