@@ -255,9 +255,11 @@ def test_contour_term_is_least_on_the_mask_and_its_gradient_is_right():
 
 
 def test_silhouette_term_built_in_the_background_renders_the_same(backend):
-    """SilhouetteTerm(background=True) (its renderer built and warmed up on a worker thread
+    """SilhouetteTerm(pool=...) (its renderer built and warmed up on a worker thread
     while the fit iterates on torch-only terms) gives the very image and vertex gradient of one
     built in the foreground, and its first render waits for the build."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from conftest import quad_mesh
 
     from diffav.core.mesh import split_uv_seams
@@ -271,10 +273,13 @@ def test_silhouette_term_built_in_the_background_renders_the_same(backend):
     target = np.zeros((32, 32), np.float32)
     target[8:20, 10:24] = 1.0
     out = []
-    for background in (False, True):
-        term = SilhouetteTerm(mesh, split, cam, target, 4, warm=mesh.vertices * 1.01 if background else None, background=background)
-        v = torch.from_numpy(mesh.vertices.copy()).requires_grad_(True)
-        loss = term.loss(term.render(v, seed=3))
-        loss.backward()
-        out.append((float(loss.detach()), v.grad.clone()))
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        for background in (False, True):
+            term = None  # the foreground one is freed before the worker renders (as in the fit)
+            term = SilhouetteTerm(mesh, split, cam, target, 4, warm=mesh.vertices * 1.01 if background else None,
+                                  pool=pool if background else None)
+            v = torch.from_numpy(mesh.vertices.copy()).requires_grad_(True)
+            loss = term.loss(term.render(v, seed=3))
+            loss.backward()
+            out.append((float(loss.detach()), v.grad.clone()))
     assert out[0][0] == out[1][0] and torch.equal(out[0][1], out[1][1]) and out[0][1].abs().sum() > 0

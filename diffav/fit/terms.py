@@ -69,21 +69,18 @@ class SilhouetteTerm:
             forward and backward, as soon as the renderer is built: the first render of a scene
             loads (or compiles) Dr.Jit's kernels and builds its first acceleration structure,
             about 1 s on 2 cores. None: no warm-up.
-        background: build (and warm) the renderer on a worker thread; the first :meth:`render`
-            waits for it. A fit can meanwhile iterate on torch-only terms on the other core.
+        pool: a ``concurrent.futures`` executor to build (and warm) the renderer on; the first
+            :meth:`render` waits for it. A fit can meanwhile iterate on torch-only terms on the
+            other core. None: built now.
     """
 
-    def __init__(self, mesh, split, camera, target: np.ndarray, spp: int, warm: np.ndarray | None = None,
-                 background: bool = False):
+    def __init__(self, mesh, split, camera, target: np.ndarray, spp: int, warm: np.ndarray | None = None, pool=None):
         self.index = torch.from_numpy(split.vertex_index)
         self.target = torch.from_numpy(np.ascontiguousarray(target, dtype=np.float32))[..., None]
         self.area = self.target.sum().clamp(min=1.0)
-        self._renderer = self._pool = self._pending = None
-        if background:
-            from concurrent.futures import ThreadPoolExecutor
-
-            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="diffav-silhouette")
-            self._pending = self._pool.submit(self._build, mesh, camera, spp, warm)
+        self._renderer = self._pending = None
+        if pool is not None:
+            self._pending = pool.submit(self._build, mesh, camera, spp, warm)
         else:
             self._renderer = self._build(mesh, camera, spp, warm)
 
@@ -100,11 +97,7 @@ class SilhouetteTerm:
     def renderer(self):
         """The :class:`~diffav.render.bridge.DiffRenderer` (waits for a background build)."""
         if self._renderer is None:
-            try:
-                self._renderer = self._pending.result()
-            finally:
-                self._pool.shutdown()
-                self._pool = self._pending = None
+            self._renderer, self._pending = self._pending.result(), None
         return self._renderer
 
     def render(self, vertices: torch.Tensor, seed: int = 0) -> torch.Tensor:

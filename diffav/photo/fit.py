@@ -9,6 +9,8 @@ the EXIF value or a stated default (see :func:`diffav.photo.inputs.default_focal
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import logging
 import math
 import time
@@ -43,7 +45,10 @@ class FitConfig:
 
     Attributes:
         camera_iters: keypoint iterations on the camera and global orientation alone.
-        keypoint_iters: keypoint iterations on everything.
+        keypoint_iters: keypoint iterations on everything. The keypoint loss is flat after
+            about 100 (ryota.png: 0.53 at 100, 0.50 at 200) and the silhouette stage moves the
+            body on from there: at 100 rather than 200, the fit's IoU on ryota.png and two
+            seed-30 photos was 0.9213, 0.9513, 0.9383 against 0.9205, 0.9489, 0.9388.
         silhouette_iters: iterations against the person mask in all (0: keypoints only): the
             first against the torch-only :class:`~diffav.fit.terms.ContourTerm`, the last
             ``exact_iters`` against Mitsuba's differentiable silhouette (0.05 against 0.25 s an
@@ -77,7 +82,7 @@ class FitConfig:
     """
 
     camera_iters: int = 60
-    keypoint_iters: int = 200
+    keypoint_iters: int = 100
     silhouette_iters: int = 40
     exact_iters: int = 20
     silhouette_warmup: int = 5
@@ -270,11 +275,11 @@ class SilhouetteTarget(SilhouetteTerm):
     by the camera being fitted."""
 
     def __init__(self, body, mask: np.ndarray, K: np.ndarray, res: int, spp: int, pad: float | None = None,
-                 around: np.ndarray | None = None, background: bool = False):
+                 around: np.ndarray | None = None, pool=None):
         """``pad``: render only the window of the mask and of ``around`` (V, 3) points in the
         fitted camera's frame (the body's vertices), grown by ``pad`` of the long side (None:
         everything); ``around`` also warms the renderer up (see
-        :class:`~diffav.fit.terms.SilhouetteTerm`, as ``background``)."""
+        :class:`~diffav.fit.terms.SilhouetteTerm`, as ``pool``)."""
         from diffav.core.mesh import body_render_mesh
         from diffav.photo.inputs import person_window
 
@@ -301,8 +306,8 @@ class SilhouetteTarget(SilhouetteTerm):
             v = body().vertices[0].cpu().numpy()
         mesh, split = body_render_mesh(v, body.faces.cpu().numpy(), body.uv.cpu().numpy(), body.uv_faces.cpu().numpy(), name="fitbody")
         # R0^T p: the renderer's frame (R0 is symmetric); a warm-up only pays where it overlaps
-        warm = None if around is None or not background else np.asarray(around) @ R0
-        super().__init__(mesh, split, cam, target, spp, warm=warm, background=background)
+        warm = None if around is None or pool is None else np.asarray(around) @ R0
+        super().__init__(mesh, split, cam, target, spp, warm=warm, pool=pool)
         self.R0 = torch.from_numpy(R0)
         self.contour = ContourTerm(target)
         self.K = torch.from_numpy(cam.K)
@@ -387,6 +392,8 @@ def fit_body(body, keypoints: np.ndarray, K: np.ndarray, width: int, height: int
 
 
 def _fit_body(body, keypoints, K, width, height, mask, cut_off, cfg: FitConfig) -> BodyFit:
+    from concurrent.futures import ThreadPoolExecutor
+
     seconds = {}
     t0 = time.perf_counter()
     space = PhotoSpace(body)
@@ -399,18 +406,31 @@ def _fit_body(body, keypoints, K, width, height, mask, cut_off, cfg: FitConfig) 
     with torch.no_grad():
         out, R, t = obj.forward(st)
     metrics["keypoint_error_px"] = {"keypoints": obj.keypoint_error_px(out.joints[0], R, t)}
-    if mask is not None:
-        cam = camera_of(space, st, K, width, height)
-        metrics["silhouette_iou"] = {"keypoints": surface_iou(out.vertices[0].numpy(), body, cam, mask)}
+    # Mitsuba's work before the exact iterations (the keypoint fit's IoU, the silhouette
+    # renderer's set-up and first render) runs on a worker thread, on the other core, while the
+    # contour iterations run here; one worker, so in that order.
+    exact = min(cfg.exact_iters, cfg.silhouette_iters)
+    overlap = mask is not None and 0 < exact < cfg.silhouette_iters
+    # No cyclic garbage collection meanwhile: it could free an earlier Mitsuba scene on this
+    # thread while the worker renders (a test that freed one there aborted the process, 1 run in 7).
+    gc_was_on = gc.isenabled()
+    gc.disable()
+    with contextlib.ExitStack() as stack:
+        stack.callback(lambda: gc.enable() if gc_was_on else None)
+        pool = stack.enter_context(ThreadPoolExecutor(max_workers=1, thread_name_prefix="diffav-fit"))
+        if mask is not None:
+            cam = camera_of(space, st, K, width, height)
+            kp_iou = pool.submit(surface_iou, out.vertices[0].numpy(), body, cam, mask)
+        if mask is not None and cfg.silhouette_iters > 0:
+            t1 = time.perf_counter()
+            pc = out.vertices[0].double().numpy() @ cam.R.T + cam.t
+            target = SilhouetteTarget(body, mask, K, cfg.silhouette_res, cfg.spp, cfg.silhouette_pad, pc, pool=pool if overlap else None)
+            st, curve = fit_silhouette(obj, st, target, cfg)
+            seconds["silhouette"] = round(time.perf_counter() - t1, 3)
+            metrics["silhouette_loss"] = {"first": curve[0], "last": curve[-1]}
+        if mask is not None:
+            metrics["silhouette_iou"] = {"keypoints": kp_iou.result()}
     if mask is not None and cfg.silhouette_iters > 0:
-        t1 = time.perf_counter()
-        pc = out.vertices[0].double().numpy() @ cam.R.T + cam.t
-        # Mitsuba's set-up and first render on the other core while the contour iterations run
-        overlap = 0 < min(cfg.exact_iters, cfg.silhouette_iters) < cfg.silhouette_iters
-        target = SilhouetteTarget(body, mask, K, cfg.silhouette_res, cfg.spp, cfg.silhouette_pad, pc, background=overlap)
-        st, curve = fit_silhouette(obj, st, target, cfg)
-        seconds["silhouette"] = round(time.perf_counter() - t1, 3)
-        metrics["silhouette_loss"] = {"first": curve[0], "last": curve[-1]}
         with torch.no_grad():
             out, R, t = obj.forward(st)
             dressed = obj.forward(st, space.offsets(st) if cfg.clothing else None)[0]
