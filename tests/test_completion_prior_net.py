@@ -187,3 +187,15 @@ def test_an_exported_generator_seeds_a_new_run_whole(completion_data, tmp_path):
     again = StageModel.load(tmp_path / "b" / "texture_prior.safetensors", "texture_prior").generator
     for (n, a), b in zip(exported.state_dict().items(), again.state_dict().values()):
         assert torch.equal(a, b), n
+
+
+def test_the_committed_prior_generator_loads_and_guided_leaves_it_off_by_default(monkeypatch):
+    from diffav.completion.guided import GuideConfig
+    from diffav.completion.prior_texture import load_prior_model
+
+    m = load_prior_model()
+    if m is None:
+        pytest.skip("no texture_prior.safetensors among the shipped models")
+    assert m.stage == "texture_prior" and m.uv_res == 128 and isinstance(m.generator, PriorResidualGenerator)
+    monkeypatch.delenv("DIFFAV_GUIDED_PRIOR_NETWORK", raising=False)
+    assert not GuideConfig().prior_network
