@@ -46,14 +46,21 @@ class FitConfig:
     Attributes:
         camera_iters: keypoint iterations on the camera and global orientation alone.
         keypoint_iters: keypoint iterations on everything. The keypoint loss is flat after
-            about 100 (ryota.png: 0.53 at 100, 0.50 at 200) and the silhouette stage moves the
-            body on from there: at 100 rather than 200, the fit's IoU on ryota.png and two
-            seed-30 photos was 0.9213, 0.9513, 0.9383 against 0.9205, 0.9489, 0.9388.
+            about 100 (ryota.png: 0.53 at 100, 0.50 at 200), and at 100 the fit's IoU in the
+            photo's view was about the same (ryota.png and two seed-30 photos: 0.9213, 0.9513,
+            0.9383 against 0.9205, 0.9489, 0.9388), but the unseen views lost (seed 30, 12
+            subjects: silhouette IoU 0.700 against 0.711, see ``exact_iters``), so 200.
         silhouette_iters: iterations against the person mask in all (0: keypoints only): the
             first against the torch-only :class:`~diffav.fit.terms.ContourTerm`, the last
             ``exact_iters`` against Mitsuba's differentiable silhouette (0.05 against 0.25 s an
             iteration on 2 cores), one Adam through both.
-        exact_iters: of those, the ones through Mitsuba (at most ``silhouette_iters``).
+        exact_iters: of those, the ones through Mitsuba (at most ``silhouette_iters``). By default
+            all of them: the contour term fits the photo's outline (IoU in the photo's view within
+            0.4 %) but not the body's depth; on the tuning seed 30 (12 subjects, as a user) the
+            unseen views' silhouette IoU and masked PSNR were 0.687 / 12.19 dB with 20 contour +
+            20 exact iterations, 0.711 / 12.65 dB with 40 exact ones (the code before the
+            contour term and the warm-up: 0.699 / 12.31 dB). ``keypoint_iters`` 100 with 40
+            exact gave 0.700 / 12.38 dB.
         silhouette_warmup: the silhouette stage's step sizes ramp up linearly over this many
             iterations. Adam's first steps move every parameter by about the full step size
             whatever the size of its gradient; from the keypoint fit's optimum that jolted the
@@ -82,9 +89,9 @@ class FitConfig:
     """
 
     camera_iters: int = 60
-    keypoint_iters: int = 100
+    keypoint_iters: int = 200
     silhouette_iters: int = 40
-    exact_iters: int = 20
+    exact_iters: int = 40
     silhouette_warmup: int = 5
     silhouette_res: int = 160
     spp: int = 2
@@ -421,6 +428,8 @@ def _fit_body(body, keypoints, K, width, height, mask, cut_off, cfg: FitConfig) 
         if mask is not None:
             cam = camera_of(space, st, K, width, height)
             kp_iou = pool.submit(surface_iou, out.vertices[0].numpy(), body, cam, mask)
+            if not overlap:  # Dr.Jit from two threads at once can abort the process: the worker first
+                kp_iou.result()
         if mask is not None and cfg.silhouette_iters > 0:
             t1 = time.perf_counter()
             pc = out.vertices[0].double().numpy() @ cam.R.T + cam.t
