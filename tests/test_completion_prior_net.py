@@ -159,7 +159,8 @@ def test_prior_network_texture_and_the_guided_hook(ctx64, tmp_path, monkeypatch)
     table = np.ones((ctx64.num_labels, 3), np.float32)
     same = prior_network_completion(guided, labels, table, part, seen, ctx64, GuideConfig(), folder=tmp_path / "none")
     assert same[0] is guided
-    out, lab, gains = prior_network_completion(guided, labels, table, part, seen, ctx64, GuideConfig(), folder=tmp_path)
+    # the holds off: the generator's own unseen texels (zero init: the prior)
+    out, lab, gains = prior_network_completion(guided, labels, table, part, seen, ctx64, GuideConfig(max_delta_e=0, hold_spread=False), folder=tmp_path)
     unseen = ctx64.layout & ~seen
     np.testing.assert_allclose(out[unseen], prior[unseen], atol=1e-6)
     assert gains.shape == table.shape

@@ -134,7 +134,8 @@ def _train(argv: list[str]) -> int:
     if argv and not argv[0].startswith("-") and argv[0] not in stage_presets():
         # One line instead of tyro's box of near misses.
         if argv[0] in PRESETS:
-            raise InputError(f"preset {argv[0]!r} is trained by train/train_length.py, not diffav train")
+            script = "train_texture_prior.py" if argv[0].startswith("texture-prior") else "train_length.py"
+            raise InputError(f"preset {argv[0]!r} is trained by train/{script}, not diffav train")
         raise InputError(f"unknown training preset {argv[0]!r}; diffav train takes {', '.join(stage_presets())}")
     cmd = parse(command_type(), argv, "diffav train", description="Train one completion stage from a preset; every option defaults to the preset's value.")
     if isinstance(cmd, int):
