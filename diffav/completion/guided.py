@@ -125,8 +125,8 @@ class GuideConfig:
         variation. 0 turns it off. Tuned on seed 30 (subjects 0-11, fits cached): subject 6's
         white hair, mostly copied from its sky-lit top, 9.1 -> 4.7 ΔE, and its back's hair
         ΔE00 against the truth 7.8 -> 4.8; the mean garment ΔE00 10.19 -> 10.14, PSNR the same.
-    hold_spread: with ``prior_network``, the generator's unseen chroma is held to the seen
-        texels' spread (:func:`_hold_spreads`) before the median guard.
+    hold_spread: with ``prior_network``, after the median guard, the generator's unseen chroma
+        is held to the seen texels' spread (:func:`_hold_spreads`).
     prior_network: the texture from the prior-correcting generator (``texture_prior.safetensors``
         in the model folder, :func:`prior_network_completion`) instead of the structural prior's
         colours, when that file is there. Off unless the environment sets
@@ -620,10 +620,10 @@ def prior_network_completion(texture, labels, table, partial_texture, seen, ctx:
         from skimage.color import lab2rgb, rgb2lab
 
         lab = rgb2lab(np.clip(net, 0, 1).astype(np.float64))
-        if cfg.hold_spread:
-            _hold_spreads(lab, lab, on, labels, ctx.layout, cfg.min_seen)
         if cfg.max_delta_e > 0:
             _hold_medians(lab, lab, on, labels, ctx.layout, cfg.max_delta_e, cfg.min_seen)
+        if cfg.hold_spread:
+            _hold_spreads(lab, lab, on, labels, ctx.layout, cfg.min_seen)
         held = np.clip(lab2rgb(lab), 0, 1).astype(np.float32)
         held[on] = net[on]
         net = held
@@ -631,10 +631,12 @@ def prior_network_completion(texture, labels, table, partial_texture, seen, ctx:
 
 
 def _hold_spreads(lab, lab_seen, seen, labels, layout, min_seen: int) -> None:
-    """In place on ``lab`` (R, R, 3): scale each label's unseen chroma deviations (a*, b* about
-    their own median) so that their 90th percentile is at most that of its seen texels about
-    theirs, as :func:`guided_texture` does with the network's colours: a garment's invented part
-    no more varied than the part the photo showed."""
+    """In place on ``lab`` (R, R, 3): scale each label's unseen chroma (a*, b*) about the seen
+    texels' median so that the 90th percentile of its distance to that median is at most the
+    seen texels' own (the consistency score's spread, :mod:`diffav.completion.consistency`, at
+    most 1), as :func:`guided_texture` does with the network's colours: a garment's invented
+    part no more varied than the part the photo showed. About the seen median, not the unseen
+    one: on a solid garment what is left of the median offset would count as spread."""
     from diffav.completion.consistency import SPREAD_PERCENTILE, _chroma_p90
 
     unseen = layout & ~seen
@@ -642,11 +644,11 @@ def _hold_spreads(lab, lab_seen, seen, labels, layout, min_seen: int) -> None:
         u, s = unseen & (labels == label), seen & (labels == label)
         if s.sum() < min_seen or u.sum() < min_seen:
             continue
-        cs = _chroma_p90(lab_seen[s][:, 1:], np.median(lab_seen[s], 0)[1:])
-        mu = np.median(lab[u], 0)
-        dev = lab[u][:, 1:] - mu[1:]
+        ms = np.median(lab_seen[s], 0)
+        cs = _chroma_p90(lab_seen[s][:, 1:], ms[1:])
+        dev = lab[u][:, 1:] - ms[1:]
         cn = max(float(np.percentile(np.linalg.norm(dev, axis=1), SPREAD_PERCENTILE)), 1e-6)
         if cn > cs:
             vals = lab[u]
-            vals[:, 1:] = mu[1:] + dev * (cs / cn)
+            vals[:, 1:] = ms[1:] + dev * (cs / cn)
             lab[u] = vals
