@@ -105,7 +105,7 @@ class PhotoAvatarConfig:
     focal_35mm: float = 50.0
     max_side: int = 1024
     refine: bool = False
-    refine_iters: int = 40
+    refine_iters: int = 25
     refine_surface_iters: int = 40
     keypoint_iters: int = 200
     silhouette_iters: int = 40

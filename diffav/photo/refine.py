@@ -36,7 +36,7 @@ import torch
 from diffav.core.labels import GARMENT_LABELS
 
 # Not torch.optim: its first step imports all of torch._dynamo (about 3 s), see diffav.fit.adam.
-from diffav.fit.adam import Adam
+from diffav.fit.adam import Adam, LinearWarmup
 from diffav.fit.loop import minimise, torch_threads
 from diffav.fit.terms import SilhouetteTerm, laplacian_energy, silhouette_view
 
@@ -44,7 +44,11 @@ from diffav.fit.terms import SilhouetteTerm, laplacian_energy, silhouette_view
 @dataclass
 class RefineConfig:
     """Attributes:
-    iters: pose steps (phase 1). res: long side of their silhouette renders, pixels. spp: samples.
+    iters: pose steps (phase 1). warmup: their step sizes ramp up linearly over this many steps
+        (1: none): Adam's first full-size step jolted the pose (a tuning photo's silhouette IoU
+        0.927 -> 0.732 after it). On two seed-30 tuning photos, 25 steps with a warm-up of 5 gave
+        refined PSNR 30.22 / 31.68 dB against 30.06 / 31.56 dB for 40 without one.
+        res: long side of their silhouette renders, pixels. spp: samples.
     lr_camera, lr_pose, lr_thickness: Adam steps of the camera (radians, metres), pose and
         per-part clothing thickness (metres) corrections. correction_std: their prior std.
     surface_iters: per-vertex steps (phase 2; 0 skips it). surface_res: long side of their renders
@@ -59,7 +63,8 @@ class RefineConfig:
         :func:`diffav.fit.loop.torch_threads` (small ops: one is faster on 2 cores).
     """
 
-    iters: int = 40
+    iters: int = 25
+    warmup: int = 5
     res: int = 192
     spp: int = 2
     lr_camera: float = 0.004
@@ -148,7 +153,9 @@ def refine_geometry(avatar, mask: np.ndarray, fit, body, cfg: RefineConfig):
         return sil_loss + prior, sil_loss.detach()
 
     # The state this render saw; the last step need not be the best.
-    trace = minimise(opt, cfg.iters, step, snapshot=lambda: (d_rot.detach().clone(), d_t.detach().clone(), d_thick.detach().clone(), st.detached()))
+    sched = LinearWarmup(opt, cfg.warmup) if cfg.warmup > 1 else None
+    trace = minimise(opt, cfg.iters, step, scheduler=sched,
+                     snapshot=lambda: (d_rot.detach().clone(), d_t.detach().clone(), d_thick.detach().clone(), st.detached()))
     losses = trace.values
     best = (trace.best_value, trace.best)
     if best[1] is not None:
