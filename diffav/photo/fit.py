@@ -54,8 +54,8 @@ class FitConfig:
             first against the torch-only :class:`~diffav.fit.terms.ContourTerm`, the last
             ``exact_iters`` against Mitsuba's differentiable silhouette (0.05 against 0.25 s an
             iteration on 2 cores), one Adam through both.
-        exact_iters: of those, the ones through Mitsuba (at most ``silhouette_iters``). By default
-            all of them: the contour term fits the photo's outline (IoU in the photo's view within
+        exact_iters: of those, the ones through Mitsuba (at most ``silhouette_iters``); None (the
+            default): all of them, whatever ``silhouette_iters`` is: the contour term fits the photo's outline (IoU in the photo's view within
             0.4 %) but not the body's depth; on the tuning seed 30 (12 subjects, as a user) the
             unseen views' silhouette IoU and masked PSNR were 0.687 / 12.19 dB with 20 contour +
             20 exact iterations, 0.711 / 12.65 dB with 40 exact ones (the code before the
@@ -91,7 +91,7 @@ class FitConfig:
     camera_iters: int = 60
     keypoint_iters: int = 200
     silhouette_iters: int = 40
-    exact_iters: int = 40
+    exact_iters: int | None = None
     silhouette_warmup: int = 5
     silhouette_res: int = 160
     spp: int = 2
@@ -105,6 +105,10 @@ class FitConfig:
     shape_lr: float = 3.0
     silhouette_pad: float | None = 0.06
     torch_threads: int | None = 1
+
+    def exact_silhouette_iters(self) -> int:
+        """How many of the silhouette iterations go through Mitsuba (the rest, first, through the contour term)."""
+        return self.silhouette_iters if self.exact_iters is None else min(self.exact_iters, self.silhouette_iters)
 
 
 @dataclass
@@ -340,7 +344,7 @@ def fit_silhouette(obj: _Objective, st: FitState, target: SilhouetteTarget, cfg:
     lr = cfg.silhouette_lr
     opt = Adam([{"params": groups["camera"], "lr": lr / 3}, {"params": groups["pose"], "lr": lr},
                 {"params": groups["shape"], "lr": lr * cfg.shape_lr}, {"params": groups["clothing"], "lr": lr * cfg.clothing_lr}])
-    exact = min(cfg.exact_iters, cfg.silhouette_iters)
+    exact = cfg.exact_silhouette_iters()
     first_exact = cfg.silhouette_iters - exact
     contour_values: list[float] = []
 
@@ -416,7 +420,7 @@ def _fit_body(body, keypoints, K, width, height, mask, cut_off, cfg: FitConfig) 
     # Mitsuba's work before the exact iterations (the keypoint fit's IoU, the silhouette
     # renderer's set-up and first render) runs on a worker thread, on the other core, while the
     # contour iterations run here; one worker, so in that order.
-    exact = min(cfg.exact_iters, cfg.silhouette_iters)
+    exact = cfg.exact_silhouette_iters()
     overlap = mask is not None and 0 < exact < cfg.silhouette_iters
     # No cyclic garbage collection meanwhile: it could free an earlier Mitsuba scene on this
     # thread while the worker renders (a test that freed one there aborted the process, 1 run in 7).
