@@ -445,7 +445,7 @@ def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContex
     """
     from skimage.color import lab2rgb, rgb2lab
 
-    from diffav.completion.consistency import SPREAD_PERCENTILE, _chroma_p90
+    from diffav.completion.consistency import _chroma_p90
     from diffav.completion.prior import structural_prior
 
     net = np.clip(np.asarray(network_texture, np.float32), 0, 1)
@@ -470,10 +470,7 @@ def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContex
         cs = _chroma_p90(L_part[s][:, 1:], ms[1:])
         drift = float(np.linalg.norm(ms - mn))
         spread = _chroma_p90(L_net[u][:, 1:], mn[1:]) / cs
-        shifted = L_net[u] + (ms - mn)
-        dev = shifted[:, 1:] - ms[1:]
-        cn = max(float(np.percentile(np.linalg.norm(dev, axis=1), SPREAD_PERCENTILE)), 1e-6)
-        shifted[:, 1:] = ms[1:] + dev * min(1.0, cs / cn)
+        shifted = _limit_chroma(L_net[u] + (ms - mn), ms, cs)
         w = min(_ramp(drift, cfg.keep_delta_e, cfg.drop_delta_e), _ramp(spread, cfg.keep_spread, cfg.drop_spread))
         out[u] = w * shifted + (1.0 - w) * L_prior[u]
         if details is not None:
@@ -637,7 +634,7 @@ def _hold_spreads(lab, lab_seen, seen, labels, layout, min_seen: int) -> None:
     most 1), as :func:`guided_texture` does with the network's colours: a garment's invented
     part no more varied than the part the photo showed. About the seen median, not the unseen
     one: on a solid garment what is left of the median offset would count as spread."""
-    from diffav.completion.consistency import SPREAD_PERCENTILE, _chroma_p90
+    from diffav.completion.consistency import _chroma_p90
 
     unseen = layout & ~seen
     for label in np.unique(labels[unseen]):
@@ -645,10 +642,16 @@ def _hold_spreads(lab, lab_seen, seen, labels, layout, min_seen: int) -> None:
         if s.sum() < min_seen or u.sum() < min_seen:
             continue
         ms = np.median(lab_seen[s], 0)
-        cs = _chroma_p90(lab_seen[s][:, 1:], ms[1:])
-        dev = lab[u][:, 1:] - ms[1:]
-        cn = max(float(np.percentile(np.linalg.norm(dev, axis=1), SPREAD_PERCENTILE)), 1e-6)
-        if cn > cs:
-            vals = lab[u]
-            vals[:, 1:] = ms[1:] + dev * (cs / cn)
-            lab[u] = vals
+        lab[u] = _limit_chroma(lab[u], ms, _chroma_p90(lab_seen[s][:, 1:], ms[1:]))
+
+
+def _limit_chroma(vals: np.ndarray, centre: np.ndarray, limit: float) -> np.ndarray:
+    """(N, 3) CIELAB -> the same with a*, b* scaled about ``centre``'s (3,) so that the 90th
+    percentile of their distance to it is at most ``limit`` (L* as it is)."""
+    from diffav.completion.consistency import SPREAD_PERCENTILE
+
+    out = np.array(vals)
+    dev = out[:, 1:] - centre[1:]
+    cn = max(float(np.percentile(np.linalg.norm(dev, axis=1), SPREAD_PERCENTILE)), 1e-6)
+    out[:, 1:] = centre[1:] + dev * min(1.0, limit / cn)
+    return out
