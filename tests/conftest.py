@@ -102,6 +102,14 @@ def pytest_configure(config):
     os.environ.setdefault("DIFFAV_LOG", "WARNING")
 
 
+@pytest.fixture(scope="session")
+def ctx64(body):
+    """The default body's UV context at 64² (the tiny models' resolution)."""
+    from diffav.completion.context import body_context
+
+    return body_context(64)
+
+
 def write_tiny_models(folder, uv_res: int = 64, seed: int = 0):
     """Untrained, tiny generators for all three stages at ``uv_res``: for pipeline tests that
     need a model folder, not good outputs."""

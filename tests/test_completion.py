@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 import torch
 
-from diffav.completion.context import body_context
 from diffav.completion.model import Completer, StageModel
 from diffav.completion.stages import (
     SPECS,
@@ -39,12 +38,6 @@ from diffav.uv.mirror import mirror_fill, texel_positions
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "train"))
 from configs import PRESETS
-
-
-@pytest.fixture(scope="module")
-def ctx64(body):
-    return body_context(64)
-
 
 # ----------------------------------------------------------------------------------- mirror maps
 

@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 import torch
 
-from diffav.completion.context import body_context
 from diffav.completion.model import Completer, StageModel, shipped_models_dir
 from diffav.completion.prior_generator import (
     GLOBAL_BLOCKS,
@@ -27,11 +26,6 @@ from diffav.nn.generator import GeneratorConfig, ResnetGenerator
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "train"))
 from configs import PRESETS  # noqa: E402
-
-
-@pytest.fixture(scope="module")
-def ctx64(body):
-    return body_context(64)
 
 
 def _tiny_cfg(block: str) -> PriorGeneratorConfig:

@@ -328,6 +328,31 @@ def test_refinement_gives_each_garment_the_photos_exposure():
     np.testing.assert_array_equal(g[[0, 1, 4, 5]], 1.0)
 
 
+def test_refinement_carries_the_exposure_to_the_texels_of_the_label_it_was_measured_on():
+    """_carry_exposure, on samples of one texel of label 2 (top-left of the label map, v near 1)
+    whose pixels the photo shows at half the predicted brightness: every texel of label 2 halves
+    (the label's unseen ones too), label 3's stay. Fails if the samples' texel lookup is flipped
+    (v up against row 0) or the gain is not applied."""
+    from diffav.photo.refine import _carry_exposure
+
+    R, T, n = 8, 32, 300
+    labels = np.full((R, R), 3, np.int64)
+    labels[:2, :2] = 2  # rows 0-1: v in (0.75, 1]
+    tex0 = torch.full((1, 3, T, T), 0.4)
+    uv = torch.tensor([[0.1, 0.9]]).repeat(n, 1)
+    grid = torch.stack([uv[:, 0] * 2 - 1, (1 - uv[:, 1]) * 2 - 1], -1)[None, None]
+    owner = torch.arange(n)
+    S = torch.ones(n, 3)
+    target = torch.full((n, 3), 0.2)
+    out, gains = _carry_exposure(tex0, grid, owner, S, target, np.ones(n), labels, n)
+    np.testing.assert_allclose(gains[2], 0.5, atol=1e-6)
+    np.testing.assert_array_equal(gains[3], 1.0)
+    big = np.kron(labels, np.ones((T // R, T // R), np.int64))
+    img = out[0].permute(1, 2, 0).numpy()
+    np.testing.assert_allclose(img[big == 2], 0.2, atol=1e-6)
+    np.testing.assert_allclose(img[big == 3], 0.4, atol=1e-6)
+
+
 def test_surface_phase_tightens_the_outline(synth, fitted, body, pre_refine):
     """Per-vertex offsets moved by the differentiable silhouette raise the outline's IoU with
     the mask; most vertices stay put (median change under 3 mm) and none moves far."""
