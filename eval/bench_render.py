@@ -136,6 +136,7 @@ def main():
 
         # As the jobs run it (PhotoAvatarConfig.torch_threads): torch's second thread would spin
         # beside Dr.Jit's threads on a 2-core machine, and slow the renders it is timing.
+        threads_before = torch.get_num_threads()
         torch.set_num_threads(1)
 
         from diffav.body import default_body
@@ -186,6 +187,7 @@ def main():
         ratio = statistics.median(det_t) / statistics.median(free_t)
         row("deterministic / non-deterministic backward", "256² 2 spp direct_projective rgb, fwd+bwd, alternating, medians",
             f"{statistics.median(det_t):.3f} s / {statistics.median(free_t):.3f} s = {ratio:.2f}×", "", "≤ 1.2×", "yes" if ratio <= 1.2 else "no")
+        torch.set_num_threads(threads_before)  # the parts after this one time what they always timed
 
     if "turntable" in parts:
         # Turntable job: diffav's own overhead (set-up, conversions, file writing) against the time
