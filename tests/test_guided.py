@@ -327,3 +327,30 @@ def test_the_last_guard_holds_each_garments_unseen_median_to_the_seen_one(ctx):
             np.testing.assert_allclose(lab[mask].std(0), before[mask].std(0), rtol=1e-12)
     np.testing.assert_array_equal(lab[seen], before[seen])
     np.testing.assert_array_equal(lab[~ctx.layout], before[~ctx.layout])
+
+
+def test_the_prior_copies_are_held_to_the_seen_spread_too(ctx):
+    """hold_spread: a plain grey garment whose seen rim (one texel next to the unseen, 12 % of the
+    seen texels) is colourful. The prior fills the unseen texels largely from that rim, so they
+    come out more varied than the photo shows (spread > 1.2) unless held, and at most as varied
+    (spread 1) when held; the seen texels stay the photo's either way."""
+    from scipy import ndimage
+
+    from diffav.completion.consistency import garment_consistency
+    from diffav.completion.guided import GuideConfig, guided_texture
+
+    rng = np.random.default_rng(0)
+    seen = _front(ctx)
+    seg = np.where(ctx.layout, _label("upper"), 0)
+    rim = seen & (ndimage.distance_transform_edt(~(ctx.layout & ~seen)) <= 1.0)
+    assert 0.05 < rim.sum() / seen.sum() < 0.15  # under the percentile: not the seen spread
+    partial = np.where(seen[..., None], np.array([0.45, 0.45, 0.47]) + rng.normal(0, 0.004, (R, R, 3)), 0)
+    partial[rim] += rng.uniform(-0.25, 0.25, (rim.sum(), 3))
+    partial = np.clip(partial, 0, 1).astype(np.float32)
+    net = np.full((R, R, 3), 0.5, np.float32)
+    spread = {}
+    for hold in (False, True):
+        out = guided_texture(net, partial, seen, seg, ctx, GuideConfig(hold_spread=hold))
+        np.testing.assert_array_equal(out[seen], partial[seen])
+        spread[hold] = garment_consistency(out, seg, seen, ctx.layout)["labels"]["upper"]["spread"]
+    assert spread[False] > 1.2 and spread[True] <= 1.0 + 1e-3, spread

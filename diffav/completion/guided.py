@@ -125,8 +125,11 @@ class GuideConfig:
         variation. 0 turns it off. Tuned on seed 30 (subjects 0-11, fits cached): subject 6's
         white hair, mostly copied from its sky-lit top, 9.1 -> 4.7 ΔE, and its back's hair
         ΔE00 against the truth 7.8 -> 4.8; the mean garment ΔE00 10.19 -> 10.14, PSNR the same.
-    hold_spread: with ``prior_network``, after the median guard, the generator's unseen chroma
-        is held to the seen texels' spread (:func:`_hold_spreads`).
+    hold_spread: after the median guard, each garment's unseen chroma is held to its seen
+        texels' spread (:func:`_hold_spreads`): the network's colours already are, but neither
+        the prior's copies nor ``prior_network``'s generator were. On seed 30 (subjects 0-11,
+        fits cached) subject 8's plain trousers' spread went 1.77 -> 1.43, PSNR 12.65 -> 12.64 dB,
+        the garments' ΔE00 the same to 0.1.
     prior_network: the texture from the prior-correcting generator (``texture_prior.safetensors``
         in the model folder, :func:`prior_network_completion`) instead of the structural prior's
         colours, when that file is there. Off unless the environment sets
@@ -478,6 +481,8 @@ def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContex
             details[name] = {"delta_e": drift, "spread": spread, "w": w}
     if cfg.max_delta_e > 0:
         _hold_medians(out, L_part, seen, seg, ctx.layout, cfg.max_delta_e, cfg.min_seen)
+    if cfg.hold_spread:
+        _hold_spreads(out, L_part, seen, seg, ctx.layout, cfg.min_seen)
     rgb = np.clip(lab2rgb(out), 0, 1).astype(np.float32)
     rgb[seen] = part[seen]
     return rgb
@@ -613,18 +618,39 @@ def prior_network_completion(texture, labels, table, partial_texture, seen, ctx:
                         target="unseen", pooled=cfg.pooled_gains)
     on = np.asarray(seen, bool) & ctx.layout
     net[on] = apply_gain(partial_texture, table[labels])[on]
-    if cfg.max_delta_e > 0 or cfg.hold_spread:
-        from skimage.color import lab2rgb, rgb2lab
+    return _hold_to_seen(net, on, labels, ctx.layout, cfg), labels, table
 
-        lab = rgb2lab(np.clip(net, 0, 1).astype(np.float64))
-        if cfg.max_delta_e > 0:
-            _hold_medians(lab, lab, on, labels, ctx.layout, cfg.max_delta_e, cfg.min_seen)
-        if cfg.hold_spread:
-            _hold_spreads(lab, lab, on, labels, ctx.layout, cfg.min_seen)
-        held = np.clip(lab2rgb(lab), 0, 1).astype(np.float32)
-        held[on] = net[on]
-        net = held
-    return net, labels, table
+
+def _hold_to_seen(srgb, seen, labels, layout, cfg: GuideConfig) -> np.ndarray:
+    """The two last guards of :func:`guided_texture` on an sRGB texture: each label's unseen layout
+    texels brought to a median within :attr:`GuideConfig.max_delta_e` of its seen texels'
+    (:func:`_hold_medians`) and, with :attr:`GuideConfig.hold_spread`, to no more chroma spread
+    (:func:`_hold_spreads`).
+
+    Args:
+        srgb: (R, R, 3) float sRGB in [0, 1].
+        seen: (R, R) bool texels the photo saw (their colours are the reference).
+        labels: (R, R) int. layout: (R, R) bool.
+
+    Returns:
+        (R, R, 3) float32: unseen layout texels held, the rest as given.
+    """
+    srgb = np.clip(np.asarray(srgb, np.float32), 0, 1)
+    if cfg.max_delta_e <= 0 and not cfg.hold_spread:
+        return srgb
+    from skimage.color import lab2rgb, rgb2lab
+
+    seen = np.asarray(seen, bool)
+    labels = np.asarray(labels)
+    lab = rgb2lab(srgb.astype(np.float64))
+    if cfg.max_delta_e > 0:
+        _hold_medians(lab, lab, seen, labels, layout, cfg.max_delta_e, cfg.min_seen)
+    if cfg.hold_spread:
+        _hold_spreads(lab, lab, seen, labels, layout, cfg.min_seen)
+    held = np.clip(lab2rgb(lab), 0, 1).astype(np.float32)
+    keep = seen | ~np.asarray(layout, bool)
+    held[keep] = srgb[keep]
+    return held
 
 
 def _hold_spreads(lab, lab_seen, seen, labels, layout, min_seen: int) -> None:
