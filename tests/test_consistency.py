@@ -117,3 +117,24 @@ def test_bad_shapes_raise():
         garment_consistency(tex[..., 0], seg, seen, layout)
     with pytest.raises(ValueError, match="unknown labels"):
         garment_consistency(tex, seg, seen, layout, labels=("sock",))
+
+
+def test_variation_below_one_jnd_is_no_spread():
+    """A plain garment whose invented texels wobble in chroma by less than one just-noticeable
+    difference (about 2 ΔE at the 90th percentile) while the photo's are flatter still scores 1;
+    with the old floor of half a JND (1.0) it scored about 2, the ratio of two noises. At 3 JND
+    the same wobble counts."""
+    from skimage.color import lab2rgb, rgb2lab
+
+    tex, seg, seen, layout = scene()
+    assert SPREAD_FLOOR == pytest.approx(2.3)
+    back = (seg == LOWER) & ~seen
+    base = rgb2lab(np.array(BLUE))
+    ang = np.linspace(0, 2 * np.pi, back.sum(), endpoint=False)
+    for radius, want in ((2.0, 1.0), (6.9, 3.0)):
+        lab = np.tile(base, (back.sum(), 1))
+        lab[:, 1] += radius * np.cos(ang)
+        lab[:, 2] += radius * np.sin(ang)
+        tex[back] = lab2rgb(lab)
+        spread = garment_consistency(tex, seg, seen, layout)["labels"]["lower"]["spread"]
+        assert spread == pytest.approx(want, abs=0.02), (radius, spread)

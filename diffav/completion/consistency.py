@@ -14,25 +14,32 @@ the photo saw and those the completion invented:
 Medians and a percentile rather than means and a maximum: a few mislabelled texels at a garment's
 border (another garment's colour) must not decide the score.
 
-Natural range on generated subjects (:data:`NATURAL_RANGE`): the ground-truth textures
-themselves are not perfectly consistent between the texels a frontal view sees and the rest
-(front-only chest prints, colour blocks, stripes met at other phases, and above all an open
-jacket, whose front shows the shirt under it: both are "upper", the back is jacket only, so its
-spread falls to 0.01-0.04). Measured on subjects 0-11 of seed 0 (``diffav.data.synth``,
-default preset), ground-truth texture and segmentation at 128², seen = the exact visibility of a
-yaw-0 384² view (35 % of the layout), min_texels 50:
+Natural range on generated subjects (:data:`NATURAL_RANGE`, measured by
+``eval/consistency_range.py``): the ground-truth textures themselves are not perfectly consistent
+between the texels a frontal view sees and the rest (front-only chest prints, colour blocks,
+stripes met at other phases, and above all an open jacket, whose front shows the shirt under it:
+both are "upper", the back is jacket only, so its spread falls to 0.03). Subjects 0-11 of seed 0
+(``diffav.data.synth``, default preset), ground-truth texture and segmentation at 128², seen =
+the exact visibility of a yaw-0 384² view (35 % of the layout), min_texels 50:
 
     label  n   delta_e min / median / max   spread min / median / max
-    skin   12  0.01 / 0.21 / 1.21           0.75 / 0.97 / 1.47
-    hair   11  0.19 / 0.81 / 2.35           0.28 / 0.95 / 1.23
-    upper  12  0.00 / 0.16 / 3.17           0.01 / 0.94 / 1.01
+    skin   12  0.01 / 0.21 / 1.21           1.00 / 1.00 / 1.00
+    hair   11  0.19 / 0.81 / 2.35           0.65 / 0.98 / 1.23
+    upper  12  0.00 / 0.16 / 3.17           0.03 / 0.98 / 1.01
     lower  12  0.00 / 0.05 / 1.01           0.89 / 1.00 / 1.03
 
-(at 256², 24 % seen: delta_e at most 2.95, spread 0.01-1.47). So a ΔE above about 3.5, or a
+(at 256², 24 % seen: delta_e at most 2.95, spread 0.03-1.23). So a ΔE above about 3.5, or a
 spread above about 1.5, is more than these ground truths show. On the same inputs the mirror
 baseline's hair scored delta_e 15.6 (median; it is label-blind, and the back of the head
-mirrors the face) and the
-per-part mean's upper 7.3.
+mirrors the face) and the per-part mean's upper 7.3.
+
+The spread's floor is one just-noticeable difference (:data:`SPREAD_FLOOR`). With a floor of 1.0
+(half of one, until 2026-12-18) a plain garment's spread was a ratio of two noises: on the tuning
+seed 30, subject 8's plain navy trousers scored 1.77 (1.43 with guided's spread hold), seen and
+unseen texels 1.7 and 2.5 ΔE from their median chroma at the 90th percentile, both about one
+JND, and the back view shows them one flat colour. The ground truths' hair, upper and lower
+reach the same maxima with either floor; their skin, 0.75-1.47 with the old floor, is below it
+throughout.
 """
 
 from __future__ import annotations
@@ -43,20 +50,20 @@ from diffav.core.labels import GARMENT_LABELS
 
 # The labels the score looks at: the face is mostly seen (frontal photos), shoes are tiny.
 SCORED_LABELS: tuple[str, ...] = ("skin", "hair", "upper", "lower")
-# Chroma distances below this (ΔE units in a*, b*; about half a just-noticeable difference) count
-# as this much: a solid colour's spread is pure rounding noise, and a ratio of two noises means nothing.
-SPREAD_FLOOR = 1.0
+# Chroma distances below this (ΔE76 units in a*, b*: one just-noticeable difference, Sharma,
+# "Digital Color Imaging Handbook", 2003) count as this much: a plain garment's spread is then
+# noise the eye does not see, and a ratio of two such noises means nothing (see the docstring).
+SPREAD_FLOOR = 2.3
 # Percentile of the chroma distances taken as a label's spread.
 SPREAD_PERCENTILE = 90.0
 
 # The ground truths' own scores (see the module docstring), per label: (min, median, max).
 NATURAL_RANGE: dict[str, dict[str, tuple[float, float, float]]] = {
-    "skin": {"delta_e": (0.01, 0.21, 1.21), "spread": (0.75, 0.97, 1.47)},
-    "hair": {"delta_e": (0.19, 0.81, 2.35), "spread": (0.28, 0.95, 1.23)},
-    "upper": {"delta_e": (0.00, 0.16, 3.17), "spread": (0.01, 0.94, 1.01)},
+    "skin": {"delta_e": (0.01, 0.21, 1.21), "spread": (1.00, 1.00, 1.00)},
+    "hair": {"delta_e": (0.19, 0.81, 2.35), "spread": (0.65, 0.98, 1.23)},
+    "upper": {"delta_e": (0.00, 0.16, 3.17), "spread": (0.03, 0.98, 1.01)},
     "lower": {"delta_e": (0.00, 0.05, 1.01), "spread": (0.89, 1.00, 1.03)},
 }
-
 
 def _lab(texture: np.ndarray) -> np.ndarray:
     from skimage.color import rgb2lab
