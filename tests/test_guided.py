@@ -354,3 +354,34 @@ def test_the_prior_copies_are_held_to_the_seen_spread_too(ctx):
         np.testing.assert_array_equal(out[seen], partial[seen])
         spread[hold] = garment_consistency(out, seg, seen, ctx.layout)["labels"]["upper"]["spread"]
     assert spread[False] > 1.2 and spread[True] <= 1.0 + 1e-3, spread
+
+
+def test_a_stray_patch_takes_its_surroundings_label(ctx):
+    """The network puts a small patch of "lower" (and one of "shoes") on the unseen upper back,
+    inside the shirt: both become "upper". The trousers themselves, unseen at the back too, are
+    far larger and touch the seen trousers: they stay."""
+    from diffav.completion.guided import GuideConfig, guided_labels
+    from diffav.completion.prior import body_texel_positions
+
+    pos = body_texel_positions(R)
+    seen = _front(ctx)
+    torso = _part(ctx, "torso")
+    truth = np.where(ctx.layout, _label("skin"), 0)
+    truth[torso] = np.where(pos[..., 1][torso] > np.percentile(pos[..., 1][torso], 30), _label("upper"), _label("lower"))
+    net = truth.copy()
+    back = torso & ~seen & (truth == _label("upper"))
+    ys, xs = np.nonzero(back)
+    centre = np.argsort(np.linalg.norm(np.stack([ys - ys.mean(), xs - xs.mean()], 1), axis=1))
+    patch = np.zeros_like(back)
+    patch[ys[centre[:6]], xs[centre[:6]]] = True
+    net[patch] = _label("lower")
+    shoe = np.zeros_like(back)
+    shoe[ys[centre[-3:]], xs[centre[-3:]]] = True
+    net[shoe & ~patch] = _label("shoes")
+    partial = np.where(seen, truth, 0)
+    lab = guided_labels(net, partial, seen, ctx)
+    assert (lab[patch | shoe] == _label("upper")).all()
+    lower = torso & (truth == _label("lower"))
+    assert (lab[lower] == _label("lower")).all() and (lower & ~seen).sum() > 30
+    off = guided_labels(net, partial, seen, ctx, GuideConfig(stray_share=0))
+    assert (off[patch] == _label("lower")).all()  # the rule, not another one, took them back

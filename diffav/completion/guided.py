@@ -25,7 +25,10 @@ Segmentation (:func:`guided_labels`), on top of the network's:
    other label;
 5. the back of the head is hair: an unseen head texel labelled face behind the middle of the head
    (in the rest pose) becomes hair (coloured from the top of the head when the photo saw no hair,
-   :func:`hair_from_top_of_head`).
+   :func:`hair_from_top_of_head`);
+6. no stray patches: a small unseen patch of one label enclosed by others (a few texels of
+   "lower" on a shoulder blade, which the prior then paints in the trousers' colour) takes the
+   label around it (:attr:`GuideConfig.stray_share`).
 
 Exposure (:func:`label_gains`): the photo's colours are first multiplied, in linear RGB, by a grey
 gain per garment label that takes the label's seen texels to the brightness the network gives its
@@ -125,6 +128,10 @@ class GuideConfig:
         variation. 0 turns it off. Tuned on seed 30 (subjects 0-11, fits cached): subject 6's
         white hair, mostly copied from its sky-lit top, 9.1 -> 4.7 ΔE, and its back's hair
         ΔE00 against the truth 7.8 -> 4.8; the mean garment ΔE00 10.19 -> 10.14, PSNR the same.
+    stray_share: rule 6's largest patch, as a share of the layout's texels (31 texels at 128²);
+        0 turns it off. On seed 30 (subjects 0-11, fits cached) it took subjects 4 and 8's
+        trouser-coloured patches off their upper backs (13 and 11 texels) and the unseen views'
+        PSNR from 12.64 to 12.69 dB, the garments' ΔE00 the same within 0.1 (upper 7.1).
     hold_spread: after the median guard, each garment's unseen chroma is held to its seen
         texels' spread (:func:`_hold_spreads`): the network's colours already are, but neither
         the prior's copies nor ``prior_network``'s generator were. On seed 30 (subjects 0-11,
@@ -156,6 +163,7 @@ class GuideConfig:
     edge_texels: float = 0.0
     pooled_gains: tuple = ()
     max_delta_e: float = 4.0
+    stray_share: float = 0.003
     hold_spread: bool = True
     prior_network: bool = field(default_factory=lambda: os.environ.get("DIFFAV_GUIDED_PRIOR_NETWORK", "0") == "1")
 
@@ -293,7 +301,7 @@ def guided_labels(network_labels, partial_labels, seen, ctx: UVContext, cfg: Gui
             limb_texels = (on | (layout & (parts == pid[above]))) & unseen & (lab == skin)
             lab[limb_texels] = g
 
-    # shoes are worn on the feet: on an arm, the network's "shoes" takes the part's commonest other label
+    # 4. shoes are worn on the feet: on an arm, the network's "shoes" takes the part's commonest other label
     shoes = GARMENT_LABELS.index("shoes")
     for part in ("upper_arm_l", "upper_arm_r", "lower_arm_l", "lower_arm_r", "hand_l", "hand_r"):
         on = layout & (parts == pid[part])
@@ -301,14 +309,40 @@ def guided_labels(network_labels, partial_labels, seen, ctx: UVContext, cfg: Gui
         if wrong.any() and (on & (lab != shoes)).any():
             lab[wrong] = np.bincount(lab[on & (lab != shoes)]).argmax()
 
-    # 4. the back of the head is hair: no face behind the head's middle (the rest pose faces +Z)
+    # 5. the back of the head is hair: no face behind the head's middle (the rest pose faces +Z)
     face, hair = GARMENT_LABELS.index("face"), GARMENT_LABELS.index("hair")
     head = layout & (parts == pid["head"])
     if head.any():
         back = head & unseen & (lab == face) & (pos[..., 2] < np.median(pos[head][:, 2]))
         lab[back] = hair  # its colour, when the photo saw no hair, from the top of the head (hair_from_top_of_head)
     lab[layout & (lab == 0)] = skin
+
+    # 6. stray islands: a small unseen patch of one label inside another (trousers' colour on a
+    # shoulder blade, a shoe on the back) takes its surroundings' label
+    if cfg.stray_share > 0:
+        _absorb_strays(lab, unseen, layout, cfg.stray_share * layout.sum())
     return lab
+
+
+def _absorb_strays(lab, unseen, layout, max_texels: float) -> None:
+    """In place on ``lab`` (R, R): each connected patch (8-neighbours) of unseen texels of one
+    label, smaller than ``max_texels`` and touching no other texel of its label, takes the
+    commonest label of the layout texels around it."""
+    from scipy import ndimage
+
+    ring_shape = np.ones((3, 3), bool)
+    for label in np.unique(lab[unseen]):
+        mine = lab == label
+        comp, n = ndimage.label(unseen & mine, structure=ring_shape)
+        if n == 0:
+            continue
+        sizes = np.bincount(comp.ravel())
+        for k in np.flatnonzero((sizes < max_texels) & (np.arange(len(sizes)) > 0)):
+            m = comp == k
+            ring = ndimage.binary_dilation(m, structure=ring_shape) & ~m & layout
+            if not ring.any() or (ring & mine).any():
+                continue
+            lab[m] = np.bincount(lab[ring]).argmax()
 
 
 def copy_sources(partial_lab, seen, labels, ctx: UVContext, cfg: GuideConfig, positions=None,
