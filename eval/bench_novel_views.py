@@ -450,6 +450,14 @@ def main():
             row(f"[{m}] garment consistency, worst label: ΔE of unseen vs seen median | chroma-spread ratio", cfg + " (no ground truth)",
                 f"{stat([g['worst_delta_e']['value'] for g in gc], '{:.1f}')} | {stat([g['worst_spread']['value'] for g in gc])}; worst: "
                 + ", ".join(f"{k} ×{v}" for k, v in sorted(worst.items())))
+            # the targets bound each subject's largest shift and largest spread (the
+            # worst-label spread above is the one furthest from 1, a flat print's 0.1 before a rainbow's 1.6)
+            top_de = [max(v["delta_e"] for v in g["labels"].values()) for g in gc]
+            top_sp = [max(v["spread"] for v in g["labels"].values()) for g in gc]
+            row(f"[{m}] garment consistency, each subject's largest ΔE | largest spread, any label", cfg + " (no ground truth)",
+                f"{stat(top_de, '{:.1f}')} | {stat(top_sp)}; subjects within 8 ΔE and 1.5: "
+                f"{sum(d <= 8 and s <= 1.5 for d, s in zip(top_de, top_sp))}/{len(gc)}", "≤ 8 ΔE, ≤ 1.5",
+                "yes" if max(top_de) <= 8 and max(top_sp) <= 1.5 else "no")
         for key, kind, what in (("forearm_upper", "long_sleeves", "long sleeves"), ("calf_lower", "long_trousers", "long trousers")):
             sv = [r["survival"][key] for r, k in zip(rs, kinds) if k[kind] and r["survival"][key]["kept"] is not None]
             if sv:
