@@ -368,6 +368,22 @@ def test_surface_phase_tightens_the_outline(synth, fitted, body, pre_refine):
     assert 0.002 < change.max() < 0.06 and np.median(change) < 0.003, (change.max(), np.median(change))
 
 
+def test_surface_phase_goes_coarse_then_fine(synth, fitted, body, pre_refine):
+    """The first steps render at the coarse size (at most three quarters of them), and the state
+    kept is one a full-resolution step saw: the offsets differ from the start and the loss is
+    finite (the coarse steps are ranked out with an infinite value)."""
+    from diffav.photo.refine import RefineConfig, refine_surface
+
+    sp, _ = synth
+    avatar = pre_refine[0]
+    _, offsets, _, info = refine_surface(avatar, sp.mask, fitted.camera, body,
+                                         RefineConfig(surface_iters=8, surface_coarse_iters=30, surface_coarse_res=96))
+    assert info["surface_coarse_iters"] == 6
+    assert max(info["surface_coarse_window"]) < max(info["surface_window"])
+    assert np.isfinite(info["surface_loss_best"]) and np.isfinite(info["surface_loss_first"])
+    assert np.abs(offsets - avatar.offsets).max() > 0
+
+
 def test_refinement_is_deterministic_and_lowers_the_error(synth, fitted, body, pre_refine):
     """The same input gives the same refined avatar (Dr.Jit's backward on one thread), and the
     re-render error falls."""

@@ -7,10 +7,11 @@ Three phases, each where its gradient is clean:
    person mask moves a small camera correction (rotation and translation in the camera frame),
    the fit's pose parameters and a per-part clothing thickness on top of the completion's
    offsets, each held near where it started.
-2. Surface. The same silhouette, now at the photo's own resolution (up to ``surface_res``),
-   moves each vertex along its rest normal, with a Laplacian that keeps the change smooth at
-   the scale of a pixel. Phase 1 leaves the outline a pixel or two off, and most of the
-   re-render error lay in that ring; the offsets live in the rest pose, so reposing keeps them.
+2. Surface. The same silhouette, first coarse (``surface_coarse_res``), then at the photo's own
+   resolution (up to ``surface_res``), moves each vertex along its rest normal, with a Laplacian
+   that keeps the change smooth at the scale of a pixel. Phase 1 leaves the outline a pixel or
+   two off, and most of the re-render error lay in that ring; the offsets live in the rest pose,
+   so reposing keeps them.
 3. Texture, by deferred shading through the renderer's exact passes: the refined avatar's UV pass
    says which texel every photo pixel sees, and a path-traced render of the avatar in white under
    the even light of the check (:mod:`diffav.photo.flat`) gives each pixel's shading S. The seen
@@ -54,6 +55,12 @@ class RefineConfig:
     surface_iters: per-vertex steps (phase 2; 0 skips it). surface_res: long side of their renders
         (at most the photo's). lr_surface: their Adam step, metres. surface_smooth: weight of the
         Laplacian, per pixel of size. surface_std: prior std of the offsets, metres.
+    surface_coarse_iters, surface_coarse_res: the first of those steps (at most three quarters
+        of them) render at this long side instead (the Laplacian at its pixel size; only
+        full-resolution steps can be the best one). Most of the silhouette's cost is per pixel. On two 512² seed-30 tuning photos, 30
+        of the 40 at 256 gave refined PSNR 31.29 / 30.69 dB against 31.30 / 30.64 dB all at 512,
+        with the phase in 7.6 / 6.7 s instead of 14.1 / 12.1 s; all 40 at 384 lost 0.9 % (31.03),
+        at 256 3.6 %; 20 at 256 or 25 at 320 were slower and no better, 35 at 256 lost 0.3 %.
     texture_iters: texture solver steps. shading_spp: samples per pixel of the white shading
         render. texture_supersample: sub-pixel samples per side in the texture solve.
     anchor: weight holding unseen texels to the completion. seen_weight: the pixel-area footprint
@@ -73,6 +80,8 @@ class RefineConfig:
     correction_std: float = 0.02
     surface_iters: int = 40
     surface_res: int = 512
+    surface_coarse_iters: int = 30
+    surface_coarse_res: int = 256
     lr_surface: float = 0.001
     surface_smooth: float = 1.0
     surface_std: float = 0.02
@@ -183,6 +192,9 @@ def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
     from diffav.photo.prior import PhotoSpace
 
     cam, term = silhouette_setup(avatar, mask, camera, cfg.surface_res, 0.04, cfg.spp)
+    coarse = min(cfg.surface_coarse_iters, cfg.surface_iters * 3 // 4)  # a quarter at full resolution at least
+    if coarse:
+        ccam, cterm = silhouette_setup(avatar, mask, camera, cfg.surface_coarse_res, 0.04, cfg.spp)
     space = PhotoSpace(body)
     normals = space.rest_normals
     L = uniform_laplacian(avatar.faces, len(avatar.offsets)).to(body.dtype)
@@ -198,16 +210,21 @@ def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
         base = body(pose=pose, shape=shape, offsets=offsets0).vertices[0]
         along = offset_directions(body, pose, shape, normals)
 
+    cpx = abs(float(ccam.t[2])) / float(ccam.K[0, 0]) if coarse else px
+
     def step(i):
         v = base + d[:, None] * along  # = body(pose, shape, offsets0 + d n).vertices[0]
-        sil = term.render(v, seed=1000 + i)
-        sil_loss = term.loss(sil)
-        ious.append(term.iou(sil))
-        reg = cfg.surface_smooth * laplacian_energy(L, d[:, None], px) + (d / cfg.surface_std).pow(2).mean() * 1e-3
+        t, size = (cterm, cpx) if i < coarse else (term, px)
+        sil = t.render(v, seed=1000 + i)
+        sil_loss = t.loss(sil)
+        reg = cfg.surface_smooth * laplacian_energy(L, d[:, None], size) + (d / cfg.surface_std).pow(2).mean() * 1e-3
+        ious.append(t.iou(sil))  # the coarse steps' at their own resolution
+        if i < coarse:  # ranked out: the best state is one the full resolution saw
+            return sil_loss + reg, float("inf")
         return sil_loss + reg, sil_loss.detach()
 
     trace = minimise(opt, cfg.surface_iters, step, snapshot=lambda: d.detach().clone())
-    losses = trace.values
+    losses = trace.values[coarse:]
     best = (trace.best_value, trace.best)
     if best[1] is not None:
         d.data = best[1]
@@ -216,7 +233,8 @@ def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
         out = body(pose=pose, shape=shape, offsets=off)
     info = {"surface_loss_first": losses[0] if losses else None, "surface_loss_best": best[0] if losses else None,
             "surface_iou_first": ious[0] if ious else None, "surface_iou_last": ious[-1] if ious else None,
-            "surface_offset_max_mm": float(d.detach().abs().max()) * 1000.0, "surface_window": [cam.width, cam.height]}
+            "surface_offset_max_mm": float(d.detach().abs().max()) * 1000.0, "surface_window": [cam.width, cam.height],
+            "surface_coarse_iters": coarse, "surface_coarse_window": [ccam.width, ccam.height] if coarse else None}
     return (out.vertices[0].cpu().numpy().astype(np.float32), off[0].cpu().numpy().astype(np.float32),
             out.rest_vertices[0].cpu().numpy().astype(np.float32), info)
 
