@@ -385,3 +385,39 @@ def test_a_stray_patch_takes_its_surroundings_label(ctx):
     assert (lab[lower] == _label("lower")).all() and (lower & ~seen).sum() > 30
     off = guided_labels(net, partial, seen, ctx, GuideConfig(stray_share=0))
     assert (off[patch] == _label("lower")).all()  # the rule, not another one, took them back
+
+
+def test_a_chest_print_on_a_pinstriped_shirt_is_not_mirrored(ctx):
+    """A grey shirt with thin red pinstripes (one texel wide, every fourth column) and a red print
+    on the chest that touches them. Without print_compact the print and the stripes are one
+    patch as wide as the shirt, and the print's red recurs in every stripe: a pattern, mirrored
+    onto the back. With it (the default) the opening drops the one-texel stripes, the print
+    stands alone and stays off the back (its place there takes the nearest seen texels, grey
+    and stripes), and the stripes still reach the back."""
+    from diffav.completion.guided import GuideConfig, guided_texture
+
+    seen = _front(ctx)
+    seg = np.where(ctx.layout, _label("upper"), 0)
+    grey, red = np.array([0.5, 0.5, 0.5], np.float32), np.array([0.8, 0.1, 0.1], np.float32)
+    patch = _torso_front_patch(ctx, half_width=0.09, low=0.1, high=0.4)
+    stripes = ctx.layout & (seg == _label("upper")) & (np.arange(R)[None, :] % 4 == 0)
+    red_mask = patch | stripes
+    partial = np.where(seen[..., None], np.where(red_mask[..., None], red, grey), 0).astype(np.float32)
+    net = np.full((R, R, 3), 0.5, np.float32)
+    unseen = ctx.layout & ~seen
+    reddish = lambda t: unseen & (t[..., 0] - t[..., 1] > 0.3)
+    # where the print lands on the back: the mirrors of its texels
+    from diffav.completion.prior import mirror_sources
+
+    src = mirror_sources(seen & ctx.layout, seg, ctx.mirror, 0.04)
+    onto = unseen.reshape(-1) & np.isin(src, np.flatnonzero(patch.reshape(-1) & ~stripes.reshape(-1)))
+    onto = onto.reshape(R, R)
+    assert onto.sum() >= 10
+    old = guided_texture(net, partial, seen, seg, ctx, GuideConfig(print_compact=0))
+    new = guided_texture(net, partial, seen, seg, ctx)
+    assert GuideConfig().print_compact == 1
+    # the fault: mirrored, the print's place on the back all red; held out, it takes the nearest
+    # seen texels, some of them stripes
+    assert reddish(old)[onto].mean() > 0.9
+    assert reddish(new)[onto].mean() < 0.5
+    assert reddish(new).sum() >= 0.5 * reddish(old)[~onto].sum() > 0  # the stripes still reach the back

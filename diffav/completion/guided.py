@@ -103,6 +103,11 @@ class GuideConfig:
     limb_mirror: rule 2 on (off: the network's limb labels).
     print_delta_e, print_width, print_repeat, print_max_share: what counts as a chest print, see
         :func:`copy_sources`; print_max_share < 0 turns the test off.
+    print_compact: openings (3 x 3) of the far-coloured texels before the print test, so that
+        lines one or two texels wide (pinstripes, a check's lines) neither join a print into one
+        shirt-wide patch nor count as its colour recurring; 0: none. On seed 30 it found subject
+        1's print on a checked top (its back 15.58 -> 15.76 dB, the green blob gone) and left the
+        other subjects within 0.02 dB (mean 12.69 dB either way).
     outlier_delta_e, outlier_labels: texels of these labels this far from their label's median
         are not copied. Hair is not among them by default: on the tuning seed 30 it took the
         back of the head further from the seen hair (subject 6, white hair: 10.2 -> 15.2 ΔE;
@@ -164,6 +169,7 @@ class GuideConfig:
     pooled_gains: tuple = ()
     max_delta_e: float = 4.0
     stray_share: float = 0.003
+    print_compact: int = 1
     hold_spread: bool = True
     prior_network: bool = field(default_factory=lambda: os.environ.get("DIFFAV_GUIDED_PRIOR_NETWORK", "0") == "1")
 
@@ -358,7 +364,9 @@ def copy_sources(partial_lab, seen, labels, ctx: UVContext, cfg: GuideConfig, po
       width (a band across the garment is wider), whose colour the rest of the garment (beyond
       two texels of it) shows on at most :attr:`GuideConfig.print_repeat` times its size (a
       stripe's colour recurs in the other stripes, a check's in the other checks; a print's, or
-      the shirt an open jacket shows, nowhere else). All prints together may cover at most
+      the shirt an open jacket shows, nowhere else). With :attr:`GuideConfig.print_compact`,
+      both the patches and the recurring colour are taken after an opening of the far texels:
+      thin lines do not count. All prints together may cover at most
       :attr:`GuideConfig.print_max_share` of the garment's seen texels; they are left out, grown by
       one texel (the print's soft edge).
     - **The seen region's edge** (off by default): texels within :attr:`GuideConfig.edge_texels`
@@ -396,6 +404,10 @@ def copy_sources(partial_lab, seen, labels, ctx: UVContext, cfg: GuideConfig, po
         x = positions[..., 0]
         width = float(np.subtract(*np.percentile(x[torso], [98, 2])))
         far = up & (np.linalg.norm((partial_lab - np.median(partial_lab[up], 0)) * w, axis=-1) > cfg.print_delta_e)
+        pool = up
+        if cfg.print_compact > 0:
+            far = ndimage.binary_opening(far, structure=np.ones((3, 3)), iterations=cfg.print_compact)
+            pool = far
         comp, n = ndimage.label(far, structure=np.ones((3, 3)))
         prints, checked = [], 0
         for k in range(1, n + 1):
@@ -406,7 +418,7 @@ def copy_sources(partial_lab, seen, labels, ctx: UVContext, cfg: GuideConfig, po
             if (ctx.parts[m] == PART_NAMES.index("torso")).mean() < 0.9 or np.ptp(x[m]) > cfg.print_width * width:
                 continue  # a band across the garment, a sleeve's colour
             # its colour anywhere else on the garment (another stripe, a check) makes it a pattern
-            elsewhere = up & ~ndimage.binary_dilation(m, structure=np.ones((3, 3)), iterations=2)
+            elsewhere = pool & ~ndimage.binary_dilation(m, structure=np.ones((3, 3)), iterations=2)
             like = np.linalg.norm((partial_lab[elsewhere] - np.median(partial_lab[m], 0)) * w, axis=-1) < cfg.print_delta_e / 2
             if like.sum() <= cfg.print_repeat * m.sum():
                 prints.append(m)
