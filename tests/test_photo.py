@@ -381,6 +381,7 @@ def test_surface_phase_goes_coarse_then_fine(synth, fitted, body, pre_refine):
     assert info["surface_coarse_iters"] == 6
     assert max(info["surface_coarse_window"]) < max(info["surface_window"])
     assert np.isfinite(info["surface_loss_best"]) and np.isfinite(info["surface_loss_first"])
+    assert info["surface_best_iter"] is not None and info["surface_best_iter"] >= 6
     assert np.abs(offsets - avatar.offsets).max() > 0
 
 

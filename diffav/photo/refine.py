@@ -57,10 +57,11 @@ class RefineConfig:
         Laplacian, per pixel of size. surface_std: prior std of the offsets, metres.
     surface_coarse_iters, surface_coarse_res: the first of those steps (at most three quarters
         of them) render at this long side instead (the Laplacian at its pixel size; only
-        full-resolution steps can be the best one). Most of the silhouette's cost is per pixel. On two 512² seed-30 tuning photos, 30
-        of the 40 at 256 gave refined PSNR 31.29 / 30.69 dB against 31.30 / 30.64 dB all at 512,
-        with the phase in 7.6 / 6.7 s instead of 14.1 / 12.1 s; all 40 at 384 lost 0.9 % (31.03),
-        at 256 3.6 %; 20 at 256 or 25 at 320 were slower and no better, 35 at 256 lost 0.3 %.
+        full-resolution steps can be the best one), since most of the silhouette's cost is per
+        pixel. On two 512² seed-30 tuning photos, 30 of the 40 at 256 gave refined PSNR 31.29 /
+        30.69 dB against 31.30 / 30.64 dB all at 512, with the phase in 7.6 / 6.7 s instead of
+        14.1 / 12.1 s; all 40 at 384 lost 0.9 % (31.03), at 256 3.6 %; 20 at 256 or 25 at 320
+        were slower and no better, 35 at 256 lost 0.3 %.
     texture_iters: texture solver steps. shading_spp: samples per pixel of the white shading
         render. texture_supersample: sub-pixel samples per side in the texture solve.
     anchor: weight holding unseen texels to the completion. seen_weight: the pixel-area footprint
@@ -234,7 +235,8 @@ def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
     info = {"surface_loss_first": losses[0] if losses else None, "surface_loss_best": best[0] if losses else None,
             "surface_iou_first": ious[0] if ious else None, "surface_iou_last": ious[-1] if ious else None,
             "surface_offset_max_mm": float(d.detach().abs().max()) * 1000.0, "surface_window": [cam.width, cam.height],
-            "surface_coarse_iters": coarse, "surface_coarse_window": [ccam.width, ccam.height] if coarse else None}
+            "surface_coarse_iters": coarse, "surface_coarse_window": [ccam.width, ccam.height] if coarse else None,
+            "surface_best_iter": trace.best_iter}
     return (out.vertices[0].cpu().numpy().astype(np.float32), off[0].cpu().numpy().astype(np.float32),
             out.rest_vertices[0].cpu().numpy().astype(np.float32), info)
 
