@@ -525,10 +525,7 @@ def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContex
         if details is not None:
             name = GARMENT_LABELS[label] if label < len(GARMENT_LABELS) else str(label)
             details[name] = {"delta_e": drift, "spread": spread, "w": w}
-    if cfg.max_delta_e > 0:
-        _hold_medians(out, L_part, seen, seg, ctx.layout, cfg.max_delta_e, cfg.min_seen)
-    if cfg.hold_spread:
-        _hold_spreads(out, L_part, seen, seg, ctx.layout, cfg.min_seen)
+    _hold_lab(out, L_part, seen, seg, ctx.layout, cfg)
     rgb = np.clip(lab2rgb(out), 0, 1).astype(np.float32)
     rgb[seen] = part[seen]
     return rgb
@@ -689,14 +686,20 @@ def _hold_to_seen(srgb, seen, labels, layout, cfg: GuideConfig) -> np.ndarray:
     seen = np.asarray(seen, bool)
     labels = np.asarray(labels)
     lab = rgb2lab(srgb.astype(np.float64))
-    if cfg.max_delta_e > 0:
-        _hold_medians(lab, lab, seen, labels, layout, cfg.max_delta_e, cfg.min_seen)
-    if cfg.hold_spread:
-        _hold_spreads(lab, lab, seen, labels, layout, cfg.min_seen)
+    _hold_lab(lab, lab, seen, labels, layout, cfg)
     held = np.clip(lab2rgb(lab), 0, 1).astype(np.float32)
     keep = seen | ~np.asarray(layout, bool)
     held[keep] = srgb[keep]
     return held
+
+
+def _hold_lab(lab, lab_seen, seen, labels, layout, cfg: GuideConfig) -> None:
+    """In place on ``lab`` (R, R, 3) CIELAB: the median guard, then the spread hold, each when
+    ``cfg`` asks for it, against the seen texels' colours in ``lab_seen``."""
+    if cfg.max_delta_e > 0:
+        _hold_medians(lab, lab_seen, seen, labels, layout, cfg.max_delta_e, cfg.min_seen)
+    if cfg.hold_spread:
+        _hold_spreads(lab, lab_seen, seen, labels, layout, cfg.min_seen)
 
 
 def _hold_spreads(lab, lab_seen, seen, labels, layout, min_seen: int) -> None:
