@@ -15,7 +15,7 @@ and the module docstring's table record. Per subject ``--first`` .. ``--first + 
   erode 1 and its depth-edge rule, then :func:`~diffav.data.dataset.partial.partial_maps`);
 - layout: the body's UV layout at ``--res`` (:func:`diffav.data.dataset.builder.body_uv_info`);
 - score: ``garment_consistency(gt_texture / 255, segmentation, seen, layout, min_texels)`` with
-  the spread floor ``--floor`` (the module's ``SPREAD_FLOOR`` patched for the run).
+  the spread floor ``--floor`` (``garment_consistency``'s ``spread_floor``).
 
 Prints the seen share of the layout and the table of the module docstring (per label: subjects
 scored, min / median / max of delta_e and of spread); ``--json`` writes the table as a
@@ -30,7 +30,6 @@ rounded to 2 decimals. Deterministic (no sampling anywhere). About 20 s for the 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from dataclasses import replace
@@ -78,18 +77,14 @@ def measure(args) -> tuple[dict[str, list[dict]], list[float]]:
     layout = body_uv_info(args.res).layout
     scores: dict[str, list[dict]] = {n: [] for n in consistency.SCORED_LABELS}
     shares: list[float] = []
-    saved = consistency.SPREAD_FLOOR
-    consistency.SPREAD_FLOOR = args.floor  # _chroma_p90 reads the module global
-    try:
-        for i in tqdm(range(args.first, args.first + args.subjects), desc="consistency_range", unit="subject"):
-            subj = generate_subject(body, args.seed, i, cfg, uv_res=args.res, texture_res=args.texture_res)
-            seen = frontal_seen(subj, args.view, args.res)
-            shares.append(coverage(seen, layout))
-            r = consistency.garment_consistency(subj.gt_texture / 255.0, subj.segmentation, seen, layout, min_texels=args.min_texels)
-            for name, s in r["labels"].items():
-                scores[name].append(s)
-    finally:
-        consistency.SPREAD_FLOOR = saved
+    for i in tqdm(range(args.first, args.first + args.subjects), desc="consistency_range", unit="subject"):
+        subj = generate_subject(body, args.seed, i, cfg, uv_res=args.res, texture_res=args.texture_res)
+        seen = frontal_seen(subj, args.view, args.res)
+        shares.append(coverage(seen, layout))
+        r = consistency.garment_consistency(subj.gt_texture / 255.0, subj.segmentation, seen, layout,
+                                            min_texels=args.min_texels, spread_floor=args.floor)
+        for name, s in r["labels"].items():
+            scores[name].append(s)
     return scores, shares
 
 
@@ -135,9 +130,10 @@ def main(argv=None) -> int:
     print(f"seen: {100 * np.mean(shares):.0f} % of the layout (mean; {100 * min(shares):.1f}-{100 * max(shares):.1f} %)")
     print(table(scores, rng))
     if args.json:
+        from diffav.io.atomic import write_json
+
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(rng, indent=2) + "\n")
-        print(f"wrote {args.json}")
+        print(f"wrote {write_json(args.json, rng)}")
     return 0
 
 

@@ -138,3 +138,7 @@ def test_variation_below_one_jnd_is_no_spread():
         tex[back] = lab2rgb(lab)
         spread = garment_consistency(tex, seg, seen, layout)["labels"]["lower"]["spread"]
         assert spread == pytest.approx(want, abs=0.02), (radius, spread)
+    # the old floor, asked for: the 2-ΔE wobble over a flat front's floor of 1
+    tex[back] = lab2rgb(np.tile(base, (back.sum(), 1)) + np.stack([0 * ang, 2.0 * np.cos(ang), 2.0 * np.sin(ang)], 1))
+    old = garment_consistency(tex, seg, seen, layout, spread_floor=1.0)["labels"]["lower"]["spread"]
+    assert old == pytest.approx(2.0, abs=0.05)

@@ -71,13 +71,14 @@ def _lab(texture: np.ndarray) -> np.ndarray:
     return rgb2lab(np.clip(texture, 0.0, 1.0).astype(np.float64))
 
 
-def _chroma_p90(ab: np.ndarray, centre: np.ndarray) -> float:
-    """ab (N, 2), centre (2,) -> the percentile of the distances, floored."""
+def _chroma_p90(ab: np.ndarray, centre: np.ndarray, floor: float = SPREAD_FLOOR) -> float:
+    """ab (N, 2), centre (2,) -> the percentile of the distances, floored at ``floor``."""
     d = np.linalg.norm(ab - centre, axis=1)
-    return max(float(np.percentile(d, SPREAD_PERCENTILE)), SPREAD_FLOOR)
+    return max(float(np.percentile(d, SPREAD_PERCENTILE)), floor)
 
 
-def garment_consistency(texture, segmentation, seen, layout, min_texels: int = 50, labels=SCORED_LABELS) -> dict:
+def garment_consistency(texture, segmentation, seen, layout, min_texels: int = 50, labels=SCORED_LABELS,
+                        spread_floor: float = SPREAD_FLOOR) -> dict:
     """Score how well each garment's unseen texels match its seen ones (see the module docstring).
 
     Args:
@@ -87,6 +88,8 @@ def garment_consistency(texture, segmentation, seen, layout, min_texels: int = 5
         layout: (H, W) bool texels of the body's UV layout (the rest are ignored).
         min_texels: a label is scored only with at least this many seen and this many unseen texels.
         labels: label names to score.
+        spread_floor: the spread's floor (:data:`SPREAD_FLOOR`; another one to compare with
+            scores taken under it, as ``eval/consistency_range.py --floor`` does).
 
     Returns:
         ``{"labels": {name: {"delta_e", "spread", "seen", "unseen"}}`` for each label scored,
@@ -121,7 +124,7 @@ def garment_consistency(texture, segmentation, seen, layout, min_texels: int = 5
         ms, mu = np.median(s, 0), np.median(u, 0)
         scores[name] = {
             "delta_e": float(deltaE_cie76(mu, ms)),
-            "spread": _chroma_p90(u[:, 1:], ms[1:]) / _chroma_p90(s[:, 1:], ms[1:]),
+            "spread": _chroma_p90(u[:, 1:], ms[1:], spread_floor) / _chroma_p90(s[:, 1:], ms[1:], spread_floor),
             "seen": len(s),
             "unseen": len(u),
         }
