@@ -100,3 +100,23 @@ def test_loading_the_body_keeps_torch_dynamo_out_and_roma_working():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
+
+
+def test_loading_the_body_defers_trimesh_and_the_stand_in_still_works():
+    # anny's model transforms import trimesh at the top but call it only while building the cache:
+    # a load from the cache leaves the stand-ins unloaded, and the first attribute access imports
+    # the real trimesh (what a cache build needs). Fails if the stand-in is loaded on import.
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, torch; from diffav.body import default_body; b = default_body(); "
+        "t = sys.modules['trimesh']; assert type(t).__name__ == '_Deferred', type(t); "
+        "assert 'trimesh.creation' not in sys.modules, 'trimesh was imported'; "
+        "import anny.models.model_transforms as mt; "
+        "c = mt.trimesh.graph.connected_components(edges=[[0, 1], [2, 3]]); "
+        "assert sorted(len(x) for x in c) == [2, 2], c; "
+        "assert type(sys.modules['trimesh']).__name__ == 'module' and 'trimesh.creation' in sys.modules; print('ok')"
+    )
+    out = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]

@@ -73,3 +73,18 @@ def test_rebuild_on_fov_change(backend):
     rs.set_camera(wide)
     b = render_surface(rs).mask.mean()
     assert a > 2 * b > 0
+
+
+@pytest.mark.parametrize("n", [0, 1, 7, 5000])
+def test_unique_pairs_is_numpys_row_unique(n):
+    # The packed 1-D unique behind split_uv_seams, edge_pairs and vertex_uv_pairs: the same rows,
+    # in the same order, with the same inverse as numpy's row-wise unique.
+    from diffav.core.geometry import unique_pairs
+
+    rng = np.random.default_rng(n)
+    a, b = rng.integers(0, 40, n), rng.integers(0, 9, n)
+    rows, inverse = np.unique(np.stack([a, b], 1), axis=0, return_inverse=True)
+    got_rows, got_inverse = unique_pairs(a, b, return_inverse=True)
+    assert np.array_equal(got_rows, rows.reshape(-1, 2)) and np.array_equal(got_inverse, inverse.ravel())
+    assert np.array_equal(unique_pairs(a, b), rows.reshape(-1, 2))
+    assert np.array_equal(got_rows[got_inverse], np.stack([a, b], 1).reshape(-1, 2))

@@ -14,11 +14,14 @@ import contextlib
 import functools
 import gzip
 import hashlib
+import importlib
+import importlib.util
 import inspect
 import io
 import logging
 import os
 import sys
+import types
 from pathlib import Path
 
 import torch
@@ -159,12 +162,43 @@ def _import_roma_lazily() -> None:
     import roma  # noqa: F401,F811
 
 
+class _Deferred(types.ModuleType):
+    """A stand-in for a module that imports the real one on its first attribute access (and then
+    hands every attribute on). Not :class:`importlib.util.LazyLoader`: an ``import`` of a module
+    already in ``sys.modules`` reads its ``__spec__``, which would load a lazy module right there."""
+
+    def __getattr__(self, attr: str):
+        real = self.__dict__.get("_real")
+        if real is None:
+            for name in _DEFERRED:
+                if isinstance(sys.modules.get(name), _Deferred):
+                    del sys.modules[name]
+            real = self._real = importlib.import_module(self.__name__)
+        return getattr(real, attr)
+
+
+# What _defer_trimesh stands in for: anny's model transforms import both at the top.
+_DEFERRED = ("trimesh", "trimesh.graph")
+
+
+def _defer_trimesh() -> None:
+    """Let anny's ``import trimesh`` / ``import trimesh.graph`` bind :class:`_Deferred` stand-ins.
+    anny calls trimesh only while it builds its cache (``trimesh.graph.connected_components``); a
+    load from the cache never touches it, and its import was 0.46 s of the 1.7 s body load, on the
+    avatar job's critical path (2 cores). A trimesh imported already, or not installed, is left alone."""
+    if "trimesh" in sys.modules or importlib.util.find_spec("trimesh") is None:
+        return
+    for name in _DEFERRED:
+        sys.modules[name] = _Deferred(name)
+
+
 def _new_anny():
     """``anny.Anny()`` as diffav uses it (every default: rig ``anny``, topology ``anny``, no local
     changes, no facial actions, compact phenotype blend shapes), float64 as anny builds it."""
     import fcntl
 
     _import_roma_lazily()
+    _defer_trimesh()
     import anny  # heavy: imports warp; kept out of `import diffav`
 
     # anny writes its cache entries in place, so two processes building it at once (two tests,

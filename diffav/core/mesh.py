@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from diffav.core.geometry import unique_pairs
 from diffav.errors import InputError
 
 
@@ -30,8 +31,7 @@ def split_uv_seams(faces: np.ndarray, uv_faces: np.ndarray) -> SeamSplit:
     uv_faces = np.asarray(uv_faces, np.int64)
     if faces.shape != uv_faces.shape or faces.ndim != 2 or faces.shape[1] != 3:
         raise ValueError(f"faces and uv_faces must both be (F, 3), got {faces.shape} and {uv_faces.shape}")
-    pairs = np.stack([faces.ravel(), uv_faces.ravel()], axis=1)
-    unique, inverse = np.unique(pairs, axis=0, return_inverse=True)
+    unique, inverse = unique_pairs(faces.ravel(), uv_faces.ravel(), return_inverse=True)
     return SeamSplit(unique[:, 0], unique[:, 1], inverse.reshape(-1, 3))
 
 

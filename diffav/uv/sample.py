@@ -13,6 +13,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from diffav.core.geometry import unique_pairs
 from diffav.uv.raster import (
     UVRaster,
     as_resolution,
@@ -252,7 +253,7 @@ def vertex_uv_pairs(faces, uv_faces, num_vertices: int | None = None):
     uv_faces = check_faces(uv_faces, None, "uv_faces")
     if faces.shape != uv_faces.shape:
         raise ValueError(f"faces {faces.shape} and uv_faces {uv_faces.shape} differ in shape")
-    pairs = np.unique(np.stack([faces.ravel(), uv_faces.ravel()], 1), axis=0)
+    pairs = unique_pairs(faces.ravel(), uv_faces.ravel())
     return pairs[:, 0], pairs[:, 1]
 
 
