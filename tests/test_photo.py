@@ -622,3 +622,79 @@ def test_real_photo_end_to_end(tmp_path, backend):
     assert rep["metrics"]["partial"]["uv_res"] == Completer.load(shipped_models_dir()).uv_res  # the shipped models
     assert (tmp_path / "out" / "report.png").stat().st_size > 10000
     assert rep["metrics"]["fit"]["silhouette_iou"] > 0.8 and rep["metrics"]["fit"]["keypoint_error_px"] < 8.0
+
+
+# ------------------------------------------------------------------------------ several photos
+
+
+def test_batch_configs_check_every_photo_first(tmp_path):
+    from diffav.photo.batch import batch_configs
+    from diffav.photo.pipeline import PhotoAvatarConfig
+
+    a, b = _photo(tmp_path, np.full((64, 64, 3), 9, np.uint8), "a.png"), _photo(tmp_path, np.full((64, 64, 3), 9, np.uint8), "b.png")
+    base = PhotoAvatarConfig(out=str(tmp_path / "out"))
+    cfgs = batch_configs(base, [str(a), str(b)])
+    assert [c.photo for c in cfgs] == [str(a), str(b)] and [Path(c.out).name for c in cfgs] == ["a", "b"]
+    with pytest.raises(InputError, match="nope.png: photo not found"):
+        batch_configs(base, [str(a), str(tmp_path / "nope.png")])
+    (tmp_path / "sub").mkdir()
+    _photo(tmp_path / "sub", np.zeros((64, 64, 3), np.uint8), "a.png")
+    with pytest.raises(InputError, match="share the output folder"):
+        batch_configs(base, [str(a), str(tmp_path / "sub" / "a.png")])
+    with pytest.raises(InputError, match="--mask belong to one photo"):
+        batch_configs(PhotoAvatarConfig(out=str(tmp_path / "out"), mask=str(a)), [str(a), str(b)])
+    with pytest.raises(InputError, match="--spp"):
+        batch_configs(PhotoAvatarConfig(out=str(tmp_path / "out"), spp=0), [str(a), str(b)])
+    assert not (tmp_path / "out").exists()  # nothing written by the checks
+
+
+def test_finished_needs_the_same_settings_and_a_report_newer_than_the_photo(tmp_path):
+    import os
+    from dataclasses import asdict, replace
+
+    from diffav.photo.batch import batch_configs, finished
+    from diffav.photo.pipeline import PhotoAvatarConfig
+
+    a = _photo(tmp_path, np.full((64, 64, 3), 9, np.uint8), "a.png")
+    cfg = batch_configs(PhotoAvatarConfig(out=str(tmp_path / "out")), [str(a)])[0]
+    assert not finished(cfg)  # nothing there
+    Path(cfg.out).mkdir(parents=True)
+    (Path(cfg.out) / "report.json").write_text(json.dumps({"settings": asdict(replace(cfg, progress=not cfg.progress))}))
+    assert finished(cfg)  # the progress bar changes no output
+    assert not finished(replace(cfg, views=cfg.views + 1))
+    (Path(cfg.out) / "report.json").write_text("{ half written")
+    assert not finished(cfg)
+    (Path(cfg.out) / "report.json").write_text(json.dumps({"settings": asdict(cfg)}))
+    t = (Path(cfg.out) / "report.json").stat().st_mtime
+    os.utime(a, (t + 10, t + 10))  # the photo changed after the report
+    assert not finished(cfg)
+
+
+def test_avatar_command_on_several_photos_resumes_and_matches_single_runs(tiny_models, tmp_path, capsys):
+    """Two photos in one process give the bits two separate runs give; a second run skips both;
+    a bad third photo is one line, exit 2, and the others stay."""
+    import shutil
+
+    from diffav.cli.avatar_cmd import main
+
+    pytest.importorskip("mediapipe")
+    src = ROOT / "tests" / "data" / "ryota.png"
+    for n in ("a", "b"):
+        shutil.copy(src, tmp_path / f"{n}.png")
+    opts = ["--models", str(tiny_models), "--max-side", "192", "--keypoint-iters", "30", "--silhouette-iters", "2",
+            "--silhouette-res", "64", "--views", "2", "--turntable-res", "48", "--spp", "2", "--texture-size", "64", "--no-progress"]
+    out = tmp_path / "out"
+    assert main([str(tmp_path / "a.png"), str(tmp_path / "b.png"), "--out", str(out), *opts]) == 0
+    assert main([str(tmp_path / "b.png"), "--out", str(tmp_path / "single"), *opts]) == 0
+    for name in ("fit.json", "texture.png", "segmentation.png", "avatar.obj", "turntable.gif"):
+        assert (out / "b" / name).read_bytes() == (tmp_path / "single" / name).read_bytes(), name
+    assert (out / "a" / "report.json").is_file()
+    capsys.readouterr()
+    (tmp_path / "c.png").write_text("no image")
+    stamp = (out / "a" / "report.json").stat().st_mtime_ns
+    assert main([str(tmp_path / "a.png"), str(tmp_path / "b.png"), str(tmp_path / "c.png"), "--out", str(out), *opts]) == 2
+    captured = capsys.readouterr()
+    assert captured.out.count("skipped") == 2 + 1  # two photos, and the summary's count
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "c.png" in err[0] and "not an image" in err[0]
+    assert (out / "a" / "report.json").stat().st_mtime_ns == stamp and not (out / "c").exists()

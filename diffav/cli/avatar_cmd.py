@@ -1,4 +1,7 @@
 """``diffav avatar PHOTO --out DIR``: one photo of a person in, a textured, animatable avatar out.
+``diffav avatar A.jpg B.jpg ... --out DIR``: each into ``DIR/<stem>``, in one process (see
+:mod:`diffav.photo.batch`: the imports, models and kernels are loaded once; a rerun skips what
+is finished).
 
 ``diffav.cli.main`` runs :func:`main` for the ``avatar`` command (its MODULES table); it also
 runs on its own as ``python -m diffav.cli.avatar_cmd``.
@@ -7,7 +10,7 @@ runs on its own as ``python -m diffav.cli.avatar_cmd``.
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Annotated
 
 import tyro
@@ -17,16 +20,54 @@ from diffav.photo.pipeline import PhotoAvatarConfig
 
 @dataclass
 class AvatarCommand(PhotoAvatarConfig):
-    """Build a textured, animatable avatar from one photo: fit body and camera, complete the 360-degree texture, segmentation and clothing displacement, export GLB/OBJ, check the re-render, animate."""
+    """Build a textured, animatable avatar from one photo: fit body and camera, complete the 360-degree texture, segmentation and clothing displacement, export GLB/OBJ, check the re-render, animate. Several photos run in one process, each into OUT/<its stem>."""
 
-    photo: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="PHOTO", help="the photo (JPEG or PNG, RGBA too).")] = ""
+    photos: Annotated[tuple[str, ...], tyro.conf.Positional, tyro.conf.arg(
+        metavar="PHOTO [PHOTO ...]",
+        help="the photo (JPEG or PNG, RGBA too); several: each into OUT/<its stem>, in one process, "
+             "skipping those finished already.")] = ()
+    photo: Annotated[str, tyro.conf.Suppress] = ""
 
 
-def avatar_command(cfg: PhotoAvatarConfig) -> int:
+def job_config(cmd: AvatarCommand, photo: str) -> PhotoAvatarConfig:
+    """The job's own config of one photo: the command's options, without ``photos``."""
+    return PhotoAvatarConfig(**{**{f.name: getattr(cmd, f.name) for f in fields(PhotoAvatarConfig)}, "photo": photo})
+
+
+def avatar_command(cmd: AvatarCommand) -> int:
     from diffav.photo.pipeline import format_summary, run_photo_avatar
 
-    print(format_summary(run_photo_avatar(cfg)))
-    return 0
+    photos = list(cmd.photos) or ([cmd.photo] if cmd.photo else [])
+    if len(photos) <= 1:  # one photo: into --out itself, as always
+        print(format_summary(run_photo_avatar(job_config(cmd, photos[0] if photos else ""))))
+        return 0
+    return _batch(cmd, photos)
+
+
+def _batch(cmd: AvatarCommand, photos: list[str]) -> int:
+    import time
+
+    from diffav.photo.batch import batch_configs, run_batch
+    from diffav.photo.pipeline import format_summary
+
+    t0 = time.perf_counter()
+    cfgs = batch_configs(job_config(cmd, photos[0]), photos)  # every check before any work
+    counts = {"done": 0, "skipped": 0, "failed": 0}
+
+    def show(item):
+        counts[item.status] += 1
+        if item.status == "done":
+            print(format_summary(item.report), flush=True)
+        elif item.status == "skipped":
+            print(f"avatar: {item.cfg.photo}: finished already in {item.cfg.out} (same settings), skipped", flush=True)
+        else:
+            print(f"diffav: error: {item.error}", file=sys.stderr, flush=True)
+
+    for _ in run_batch(cfgs, show):
+        pass
+    print(f"avatar: {len(cfgs)} photos: {counts['done']} written, {counts['skipped']} skipped, {counts['failed']} failed; "
+          f"{time.perf_counter() - t0:.1f} s -> {cmd.out}")
+    return 2 if counts["failed"] else 0
 
 
 def main(argv: list[str] | None = None) -> int:

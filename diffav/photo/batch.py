@@ -1,0 +1,111 @@
+"""Several photos in one process: ``diffav avatar A.jpg B.jpg ... --out DIR``.
+
+Each photo runs the one photo -> avatar job (:func:`~diffav.photo.pipeline.photo_avatar`) into
+``DIR/<photo stem>``. What a fresh process pays before and around the first photo is paid once:
+the imports (torch, warp, MediaPipe, Mitsuba), Anny and the completion models, and Dr.Jit's
+kernels, loaded from its disk cache at their first launch. On ryota.png and two 512² synthetic
+photos that was about a quarter of each job on 2 cores (eval/bench_photo.py, the batch rows).
+
+A batch resumes: a photo whose folder holds the ``report.json`` of the same settings, newer
+than the photo, is skipped, so a batch stopped midway starts again where it stopped and loses
+no finished avatar. A photo the job rejects (no person in it, not an image) is reported in one
+line and the batch goes on; the command then exits with 2.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+from diffav.errors import DiffavError, InputError
+
+# Settings that change how a job shows its progress, not what it writes.
+DISPLAY_ONLY = ("progress",)
+
+
+@dataclass
+class BatchItem:
+    """One photo of a batch: its job's config, and what became of it.
+
+    Attributes:
+        cfg: the photo's :class:`~diffav.photo.pipeline.PhotoAvatarConfig` (its own ``out``).
+        status: ``done`` (written now), ``skipped`` (a finished report of the same settings was
+            there) or ``failed``. report: the job's report (None unless ``done``).
+        error: the one-line reason of a failure.
+    """
+
+    cfg: object
+    status: str
+    report: dict | None = None
+    error: str | None = None
+
+
+def batch_configs(base, photos: Sequence[str]) -> list:
+    """One config per photo: ``base`` with ``photo`` and ``out = base.out/<stem>``, checked
+    (every option, every photo's file, no two photos with the same stem) before any work.
+
+    Raises:
+        InputError: no photo, a missing photo, two photos that would share an output folder,
+            a per-photo file (``--mask``, ``--keypoints``, ``--labels``) given for several, or a bad option.
+    """
+    if not photos:
+        raise InputError("give the photo: diffav avatar PHOTO [PHOTO ...] --out DIR")
+    per_photo = [f"--{n}" for n in ("mask", "keypoints", "labels") if getattr(base, n)]
+    if per_photo and len(photos) > 1:
+        raise InputError(f"{', '.join(per_photo)} belong to one photo: give them with a single PHOTO, not {len(photos)}")
+    seen: dict[str, str] = {}
+    cfgs = []
+    for p in photos:
+        path = Path(p)
+        if not path.is_file():
+            raise InputError(f"{p}: photo not found" if not path.exists() else f"{p}: is a folder, not a photo")
+        stem = path.stem
+        if stem in seen:
+            raise InputError(f"{seen[stem]} and {p} would share the output folder {Path(base.out) / stem}; rename one")
+        seen[stem] = p
+        cfgs.append(replace(base, photo=str(p), out=str(Path(base.out) / stem)).validate())
+    return cfgs
+
+
+def finished(cfg) -> bool:
+    """Whether ``cfg.out`` holds this job's finished result: the ``report.json`` the job writes
+    last (atomically), of the same settings (display-only ones aside), newer than the photo."""
+    report = Path(cfg.out) / "report.json"
+    try:
+        if report.stat().st_mtime < Path(cfg.photo).stat().st_mtime:
+            return False
+        settings = json.loads(report.read_text()).get("settings", {})
+    except (OSError, ValueError, AttributeError):
+        return False
+    want = json.loads(json.dumps(asdict(cfg)))  # the report's JSON types (tuples as lists)
+    return {k: v for k, v in settings.items() if k not in DISPLAY_ONLY} == {k: v for k, v in want.items() if k not in DISPLAY_ONLY}
+
+
+def run_batch(cfgs: Sequence, on_item: Callable[[BatchItem], None] | None = None) -> Iterator[BatchItem]:
+    """Run the job on each config in turn (the completion models loaded once), skipping the
+    finished ones; yields a :class:`BatchItem` per photo, after ``on_item`` saw it.
+
+    A photo the job rejects (:class:`~diffav.errors.DiffavError`: bad input, a missing optional
+    dependency) becomes a ``failed`` item and the batch goes on; anything else (a full disk, an
+    interrupt) stops it, every finished photo kept.
+    """
+    from diffav.photo.pipeline import photo_avatar
+
+    completer = None
+    for cfg in cfgs:
+        if finished(cfg):
+            item = BatchItem(cfg, "skipped")
+        else:
+            if completer is None:
+                from diffav.completion.model import Completer, shipped_models_dir
+
+                completer = Completer.load(Path(cfg.models) if cfg.models else shipped_models_dir())
+            try:
+                item = BatchItem(cfg, "done", report=photo_avatar(cfg, completer=completer).report)
+            except DiffavError as exc:
+                item = BatchItem(cfg, "failed", error=" ".join(str(exc).split()) or exc.__class__.__name__)
+        if on_item is not None:
+            on_item(item)
+        yield item
