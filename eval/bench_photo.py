@@ -10,7 +10,10 @@ comes first and is not counted), on the shared real photo ``tests/data/ryota.png
 synthetic photos, at the defaults and with ``--refine``. With ``--baseline`` the same runs of
 another checkout (its package first on PYTHONPATH, the same venv) alternate with this one's, in
 the same benchmark run, and the rows give both times, their ratio, the time of every stage and
-the results (fit IoU, re-render PSNR, garment consistency) side by side.
+the results (fit IoU, re-render PSNR, garment consistency) side by side. With ``--speed-batch 1``
+(the default) every photo's default job also runs in one ``diffav avatar P1 P2 ...`` process of
+this checkout: its wall time against the sum of the photos' own processes, and its outputs
+compared byte for byte with theirs.
 
 Subjects: ``--seed 29``, indices 0..N-1, fixed in advance and never used to train (the models
 saw seed 0) or to tune (the refinement was tuned on seed 1, the demo is seed 0). Each synthetic
@@ -154,9 +157,9 @@ SPEED_STAGES = ("load", "detect", "fit", "labels", "partial maps", "completion",
                 "consistency", "export", "animations", "report_png")
 
 
-def cli_run(code_root: Path, photo: Path, out: Path, refine: bool) -> dict:
-    """``diffav avatar PHOTO`` in a fresh process with the package of ``code_root``: its wall
-    time (process start to exit), the report's stage times and its results."""
+def cli_process(code_root: Path, photos: list[Path], out: Path, extra: list[str]) -> float:
+    """``diffav avatar PHOTO... --out OUT`` in a fresh process with the package of ``code_root``;
+    returns its wall time (process start to exit)."""
     import os
     import subprocess
 
@@ -167,19 +170,63 @@ def cli_run(code_root: Path, photo: Path, out: Path, refine: bool) -> dict:
     out.parent.mkdir(parents=True, exist_ok=True)
     code = ("import sys, diffav; root = sys.argv.pop(1); assert diffav.__file__.startswith(root), diffav.__file__; "
             "import diffav.cli.main as m; m.entry() if hasattr(m, 'entry') else sys.exit(m.main())")  # the console script's exit
-    cmd = [sys.executable, "-c", code, str(Path(code_root).resolve()), "avatar", str(Path(photo).resolve()), "--out", str(out),
-           "--no-progress"] + (["--refine"] if refine else [])
+    cmd = [sys.executable, "-c", code, str(Path(code_root).resolve()), "avatar", *(str(Path(p).resolve()) for p in photos),
+           "--out", str(out), "--no-progress", *extra]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, env=env, cwd=str(out.parent), capture_output=True, text=True, check=False)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr[-2000:]}")
+    return wall
+
+
+def cli_run(code_root: Path, photo: Path, out: Path, refine: bool) -> dict:
+    """``diffav avatar PHOTO`` in a fresh process (:func:`cli_process`): its wall time, the
+    report's stage times and its results."""
+    wall = cli_process(code_root, [photo], out, ["--refine"] if refine else [])
     rep = json.loads((out / "report.json").read_text())
     m = rep["metrics"]
     gc = m.get("garment_consistency") or {}
     return {"wall": wall, "timings": rep["timings_s"], "fit_iou": m["fit"]["silhouette_iou"], "keypoint_error_px": m["fit"]["keypoint_error_px"],
             "psnr": m["rerender"]["psnr"], "psnr_refined": (m.get("refined") or {}).get("psnr"),
             "delta_e": (gc.get("worst_delta_e") or {}).get("value"), "spread": (gc.get("worst_spread") or {}).get("value")}
+
+
+# What the batch row compares, byte for byte, with each photo's own process.
+BATCH_SAME = ("fit.json", "texture.png", "segmentation.png", "displacement.exr", "avatar.obj", "turntable.gif")
+
+
+def batch_rows(args, work: Path, photos: list, records: dict, row) -> None:
+    """Every default-job photo of the run through one ``diffav avatar P1 P2 ...`` process (this
+    checkout), against the sum of their own processes' walls, and their outputs compared."""
+    import shutil
+
+    src = work / "batch_in"
+    src.mkdir(parents=True, exist_ok=True)
+    inputs = []
+    for _, key, photo in photos:  # the synthetic photos are all photo.png: one stem each
+        dst = src / f"{key}{Path(photo).suffix}"
+        shutil.copyfile(photo, dst)
+        inputs.append(dst)
+    done = work / "batch.json"
+    if done.is_file():
+        rec = json.loads(done.read_text())
+    else:
+        shutil.rmtree(work / "batch_out", ignore_errors=True)  # a finished batch would skip every photo
+        rec = {"wall": cli_process(ROOT, inputs, work / "batch_out", [])}
+        done.write_text(json.dumps(rec))
+    singles = [records[(name, False, "new")]["wall"] for name, _, _ in photos]
+    n = len(photos)
+    row("[AS A USER] several photos in one process: wall time", f"{n} photos ({', '.join(k for _, k, _ in photos)}); "
+        "`diffav avatar P1 P2 ... --out DIR`, warm kernel cache, this checkout",
+        f"{sum(singles):.1f} s in {n} processes -> {rec['wall']:.1f} s in one ({sum(singles) / rec['wall']:.2f}×; "
+        f"{(sum(singles) - rec['wall']) / max(n - 1, 1):.1f} s saved per photo after the first)")
+    differ = [f"{key}/{f}" for (_, key, _) in photos for f in BATCH_SAME
+              if (work / "batch_out" / key / f).is_file() != (work / f"{key}_new" / "avatar" / f).is_file()
+              or ((work / "batch_out" / key / f).is_file()
+                  and (work / "batch_out" / key / f).read_bytes() != (work / f"{key}_new" / "avatar" / f).read_bytes())]
+    row("[AS A USER] several photos in one process: outputs", f"{', '.join(BATCH_SAME)} of each photo against its own process",
+        "identical" if not differ else f"differ: {', '.join(differ)}", "identical", "yes" if not differ else "no")
 
 
 def speed(args) -> None:
@@ -260,6 +307,8 @@ def speed(args) -> None:
                 ok &= abs(d) <= 0.5
                 vals.append(f"{label} {fmt.format(b)} -> {fmt.format(a)} ({d:+.2f} %)")
             row(f"[AS A USER] {job} results: before -> now", name, "; ".join(vals), "within 0.5 %", "yes" if ok else "no")
+    if args.speed_batch and len(photos) > 1:
+        batch_rows(args, work, photos, records, row)
     if args.baseline:
         for refine in (False, True):
             rs = ratios[refine]
@@ -294,6 +343,7 @@ def main():
     ap.add_argument("--speed-subjects", type=int, default=2, help="--speed: 512² synthetic photos besides ryota.png")
     ap.add_argument("--speed-refine", type=int, default=3, help="--speed: the first N photos (ryota.png first) also run with --refine")
     ap.add_argument("--speed-warm", type=int, default=1, help="--speed: 0 skips the warm-up runs (the kernel cache is known to be warm)")
+    ap.add_argument("--speed-batch", type=int, default=1, help="--speed: 1 also runs every photo's default job in one process (0: not)")
     args = ap.parse_args()
     if args.speed:
         return speed(args)
