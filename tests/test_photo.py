@@ -698,3 +698,12 @@ def test_avatar_command_on_several_photos_resumes_and_matches_single_runs(tiny_m
     err = captured.err.strip().splitlines()
     assert len(err) == 1 and "c.png" in err[0] and "not an image" in err[0]
     assert (out / "a" / "report.json").stat().st_mtime_ns == stamp and not (out / "c").exists()
+    # Two processes at once (spawned): the same bits again.
+    assert main([str(tmp_path / "a.png"), str(tmp_path / "b.png"), "--out", str(tmp_path / "par"), "--jobs", "2", *opts]) == 0
+    for name in ("fit.json", "texture.png", "avatar.obj"):
+        for n in ("a", "b"):
+            assert (tmp_path / "par" / n / name).read_bytes() == (out / n / name).read_bytes(), (n, name)
+    capsys.readouterr()
+    assert main([str(tmp_path / "a.png"), str(tmp_path / "b.png"), "--out", str(out), "--jobs", "0", *opts]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--jobs" in err[0]

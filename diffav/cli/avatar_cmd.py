@@ -27,6 +27,8 @@ class AvatarCommand(PhotoAvatarConfig):
         help="the photo (JPEG or PNG, RGBA too); several: each into OUT/<its stem>, in one process, "
              "skipping those finished already.")] = ()
     photo: Annotated[str, tyro.conf.Suppress] = ""
+    jobs: Annotated[int, tyro.conf.arg(help="several photos: how many run at once, each in its own process (2 on 2 cores: "
+                                            "about 1.5x the photos per hour; memory: that many jobs').")] = 1
 
 
 def job_config(cmd: AvatarCommand, photo: str) -> PhotoAvatarConfig:
@@ -47,10 +49,13 @@ def avatar_command(cmd: AvatarCommand) -> int:
 def _batch(cmd: AvatarCommand, photos: list[str]) -> int:
     import time
 
-    from diffav.photo.batch import batch_configs, run_batch
+    from diffav.errors import InputError
+    from diffav.photo.batch import batch_configs, run_batch_parallel
     from diffav.photo.pipeline import format_summary
 
     t0 = time.perf_counter()
+    if isinstance(cmd.jobs, bool) or cmd.jobs < 1:
+        raise InputError(f"--jobs must be a positive integer, got {cmd.jobs!r}")
     cfgs = batch_configs(job_config(cmd, photos[0]), photos)  # every check before any work
     counts = {"done": 0, "skipped": 0, "failed": 0}
 
@@ -63,7 +68,7 @@ def _batch(cmd: AvatarCommand, photos: list[str]) -> int:
         else:
             print(f"diffav: error: {item.error}", file=sys.stderr, flush=True)
 
-    for _ in run_batch(cfgs, show):
+    for _ in run_batch_parallel(cfgs, cmd.jobs, show):
         pass
     print(f"avatar: {len(cfgs)} photos: {counts['done']} written, {counts['skipped']} skipped, {counts['failed']} failed; "
           f"{time.perf_counter() - t0:.1f} s -> {cmd.out}")

@@ -109,3 +109,60 @@ def run_batch(cfgs: Sequence, on_item: Callable[[BatchItem], None] | None = None
         if on_item is not None:
             on_item(item)
         yield item
+
+
+def _worker(cfgs: list, items) -> None:
+    """One process of :func:`run_batch_parallel`: its share of the photos, one after another.
+    Ctrl-C reaches every process of the terminal's group; the workers ignore it and the parent,
+    which says what to do next, stops them (an interrupt inside a Dr.Jit operation would surface
+    as a RuntimeError with a traceback). A finished photo's files are all in place by then."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for item in run_batch(cfgs):
+        items.put(item)
+
+
+def run_batch_parallel(cfgs: Sequence, jobs: int, on_item: Callable[[BatchItem], None] | None = None) -> Iterator[BatchItem]:
+    """:func:`run_batch` over ``jobs`` processes at once, the photos dealt out in turn; yields
+    the items as they finish (so not in order). Each process is a fresh interpreter (``spawn``:
+    forking a process that runs Dr.Jit's threads is not safe), so each pays the imports and the
+    loads once. Two on 2 cores: ryota.png and a 512² synthetic photo together in 20.4 s, against
+    31.3 s one after the other, each photo's outputs the same bits (the backward is deterministic
+    under any load). Memory is ``jobs`` times a job's.
+
+    Raises:
+        RuntimeError: a process died without finishing its photos (what it finished is kept).
+    """
+    import multiprocessing as mp
+    import queue
+
+    jobs = max(1, min(int(jobs), len(cfgs)))
+    if jobs == 1:
+        yield from run_batch(cfgs, on_item)
+        return
+    ctx = mp.get_context("spawn")
+    items = ctx.Queue()
+    shares = [[replace(c, progress=False) for c in cfgs[k::jobs]] for k in range(jobs)]
+    procs = [ctx.Process(target=_worker, args=(share, items), name=f"diffav-avatar-{k}", daemon=True) for k, share in enumerate(shares)]
+    for p in procs:
+        p.start()
+    left = len(cfgs)
+    try:
+        while left:
+            try:
+                item = items.get(timeout=1.0)
+            except queue.Empty:
+                if not any(p.is_alive() for p in procs) and items.empty():
+                    dead = [f"{p.name} (exit {p.exitcode})" for p in procs if p.exitcode]
+                    raise RuntimeError(f"{', '.join(dead) or 'a process'} stopped with {left} photos unfinished; rerun to go on") from None
+                continue
+            left -= 1
+            if on_item is not None:
+                on_item(item)
+            yield item
+    finally:
+        for p in procs:
+            p.join(timeout=5.0 if not left else 0.5)
+            if p.is_alive():
+                p.terminate()
