@@ -13,7 +13,7 @@ the same benchmark run, and the rows give both times, their ratio, the time of e
 the results (fit IoU, re-render PSNR, garment consistency) side by side. With ``--speed-batch 1``
 (the default) every photo's default job also runs in one ``diffav avatar P1 P2 ...`` process of
 this checkout: its wall time against the sum of the photos' own processes, and its outputs
-compared byte for byte with theirs.
+compared byte for byte with theirs; and the same with ``--jobs 2`` (two processes at once).
 
 Subjects: ``--seed 29``, indices 0..N-1, fixed in advance and never used to train (the models
 saw seed 0) or to tune (the refinement was tuned on seed 1, the demo is seed 0). Each synthetic
@@ -204,28 +204,41 @@ def batch_rows(args, work: Path, photos: list, records: dict, row) -> None:
     src = work / "batch_in"
     src.mkdir(parents=True, exist_ok=True)
     inputs = []
-    for _, key, photo in photos:  # the synthetic photos are all photo.png: one stem each
-        dst = src / f"{key}{Path(photo).suffix}"
-        shutil.copyfile(photo, dst)
-        inputs.append(dst)
-    done = work / "batch.json"
-    if done.is_file():
-        rec = json.loads(done.read_text())
-    else:
-        shutil.rmtree(work / "batch_out", ignore_errors=True)  # a finished batch would skip every photo
-        rec = {"wall": cli_process(ROOT, inputs, work / "batch_out", [])}
-        done.write_text(json.dumps(rec))
-    singles = [records[(name, False, "new")]["wall"] for name, _, _ in photos]
-    n = len(photos)
-    row("[AS A USER] several photos in one process: wall time", f"{n} photos ({', '.join(k for _, k, _ in photos)}); "
+    for copy in ("", "_again"):  # each photo twice: two of each per process with --jobs 2
+        for _, key, photo in photos:  # the synthetic photos are all photo.png: one stem each
+            dst = src / f"{key}{copy}{Path(photo).suffix}"
+            shutil.copyfile(photo, dst)
+            inputs.append(dst)
+    walls = {}
+    for jobs in (1, 2):
+        name = "batch" if jobs == 1 else f"batch_jobs{jobs}"
+        done = work / f"{name}.json"
+        if not done.is_file():
+            shutil.rmtree(work / f"{name}_out", ignore_errors=True)  # a finished batch would skip every photo
+            done.write_text(json.dumps({"wall": cli_process(ROOT, inputs, work / f"{name}_out", ["--jobs", str(jobs)])}))
+        walls[jobs] = json.loads(done.read_text())["wall"]
+    rec = {"wall": walls[1]}
+    singles = [records[(name, False, "new")]["wall"] for name, _, _ in photos] * 2  # a photo's own process, its copy's the same
+    n = len(inputs)
+    row("[AS A USER] several photos in one process: wall time", f"{n} photos ({', '.join(k for _, k, _ in photos)}, each twice); "
         "`diffav avatar P1 P2 ... --out DIR`, warm kernel cache, this checkout",
         f"{sum(singles):.1f} s in {n} processes -> {rec['wall']:.1f} s in one ({sum(singles) / rec['wall']:.2f}×; "
         f"{(sum(singles) - rec['wall']) / max(n - 1, 1):.1f} s saved per photo after the first)")
-    differ = [f"{key}/{f}" for (_, key, _) in photos for f in BATCH_SAME
-              if (work / "batch_out" / key / f).is_file() != (work / f"{key}_new" / "avatar" / f).is_file()
-              or ((work / "batch_out" / key / f).is_file()
-                  and (work / "batch_out" / key / f).read_bytes() != (work / f"{key}_new" / "avatar" / f).read_bytes())]
-    row("[AS A USER] several photos in one process: outputs", f"{', '.join(BATCH_SAME)} of each photo against its own process",
+    row("[AS A USER] several photos, two processes at once (--jobs 2): wall time", f"the same {n} photos, this checkout",
+        f"{sum(singles):.1f} s in {n} processes one after another -> {walls[2]:.1f} s ({sum(singles) / walls[2]:.2f}×)")
+
+    def same(a: Path, b: Path) -> bool:
+        if not (a.is_file() and b.is_file()):
+            return a.is_file() == b.is_file()
+        if a.suffix == ".json":  # it names the photo, and the batch's is a copy
+            return {k: v for k, v in json.loads(a.read_text()).items() if k != "photo"} == \
+                {k: v for k, v in json.loads(b.read_text()).items() if k != "photo"}
+        return a.read_bytes() == b.read_bytes()
+
+    differ = [f"{out}/{key}{copy}/{f}" for out in ("batch_out", "batch_jobs2_out") for copy in ("", "_again") for (_, key, _) in photos
+              for f in BATCH_SAME if not same(work / out / f"{key}{copy}" / f, work / f"{key}_new" / "avatar" / f)]
+    row("[AS A USER] several photos in one process: outputs",
+        f"{', '.join(BATCH_SAME)} of each photo, both runs, against its own process (fit.json but for the photo's path)",
         "identical" if not differ else f"differ: {', '.join(differ)}", "identical", "yes" if not differ else "no")
 
 

@@ -28,7 +28,7 @@ class AvatarCommand(PhotoAvatarConfig):
              "skipping those finished already.")] = ()
     photo: Annotated[str, tyro.conf.Suppress] = ""
     jobs: Annotated[int, tyro.conf.arg(help="several photos: how many run at once, each in its own process (2 on 2 cores: "
-                                            "about 1.5x the photos per hour; memory: that many jobs').")] = 1
+                                            "about 1.5x the photos per hour of a process per photo; memory: about 1 GB each).")] = 1
 
 
 def job_config(cmd: AvatarCommand, photo: str) -> PhotoAvatarConfig:

@@ -3,8 +3,10 @@
 Each photo runs the one photo -> avatar job (:func:`~diffav.photo.pipeline.photo_avatar`) into
 ``DIR/<photo stem>``. What a fresh process pays before and around the first photo is paid once:
 the imports (torch, warp, MediaPipe, Mitsuba), Anny and the completion models, and Dr.Jit's
-kernels, loaded from its disk cache at their first launch. On ryota.png and two 512² synthetic
-photos that was about a quarter of each job on 2 cores (eval/bench_photo.py, the batch rows).
+kernels, loaded from its disk cache at their first launch: about 4 s a photo after the first
+on 2 cores (eval/bench_photo.py --speed, the batch rows: ryota.png and a 512² synthetic photo,
+each twice, 60.2 s in four processes, 47.8 s in one, 41.2 s with ``--jobs 2``; the outputs the
+same bytes).
 
 A batch resumes: a photo whose folder holds the ``report.json`` of the same settings, newer
 than the photo, is skipped, so a batch stopped midway starts again where it stopped and loses
@@ -127,9 +129,9 @@ def run_batch_parallel(cfgs: Sequence, jobs: int, on_item: Callable[[BatchItem],
     """:func:`run_batch` over ``jobs`` processes at once, the photos dealt out in turn; yields
     the items as they finish (so not in order). Each process is a fresh interpreter (``spawn``:
     forking a process that runs Dr.Jit's threads is not safe), so each pays the imports and the
-    loads once. Two on 2 cores: ryota.png and a 512² synthetic photo together in 20.4 s, against
-    31.3 s one after the other, each photo's outputs the same bits (the backward is deterministic
-    under any load). Memory is ``jobs`` times a job's.
+    loads once. Two on 2 cores: four photos in 41.2 s against 47.8 s in one process and 60.2 s in
+    a process each, every output the same bytes (the backward is deterministic under any load).
+    Memory is ``jobs`` times a job's (about 1 GB each for a 512² photo).
 
     Raises:
         RuntimeError: a process died without finishing its photos (what it finished is kept).
