@@ -58,18 +58,27 @@ def _batch(cmd: AvatarCommand, photos: list[str]) -> int:
         raise InputError(f"--jobs must be a positive integer, got {cmd.jobs!r}")
     cfgs = batch_configs(job_config(cmd, photos[0]), photos)  # every check before any work
     counts = {"done": 0, "skipped": 0, "failed": 0}
+    # One photo at a time shows each job's own stage bar; several at once (their bars off), one
+    # bar over the photos.
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(cfgs), desc="avatar", unit="photo", disable=not (cmd.progress and cmd.jobs > 1 and len(cfgs) > 1))
 
     def show(item):
         counts[item.status] += 1
         if item.status == "done":
-            print(format_summary(item.report), flush=True)
+            bar.write(format_summary(item.report))
         elif item.status == "skipped":
-            print(f"avatar: {item.cfg.photo}: finished already in {item.cfg.out} (same settings), skipped", flush=True)
+            bar.write(f"avatar: {item.cfg.photo}: finished already in {item.cfg.out} (same settings), skipped")
         else:
-            print(f"diffav: error: {item.error}", file=sys.stderr, flush=True)
+            bar.write(f"diffav: error: {item.error}", file=sys.stderr)
+        bar.update(1)
 
-    for _ in run_batch_parallel(cfgs, cmd.jobs, show):
-        pass
+    try:
+        for _ in run_batch_parallel(cfgs, cmd.jobs, show):
+            pass
+    finally:
+        bar.close()
     print(f"avatar: {len(cfgs)} photos: {counts['done']} written, {counts['skipped']} skipped, {counts['failed']} failed; "
           f"{time.perf_counter() - t0:.1f} s -> {cmd.out}")
     return 2 if counts["failed"] else 0
