@@ -645,6 +645,8 @@ def test_batch_configs_check_every_photo_first(tmp_path):
         batch_configs(PhotoAvatarConfig(out=str(tmp_path / "out"), mask=str(a)), [str(a), str(b)])
     with pytest.raises(InputError, match="--spp"):
         batch_configs(PhotoAvatarConfig(out=str(tmp_path / "out"), spp=0), [str(a), str(b)])
+    with pytest.raises(InputError, match="a.png"):  # --out is a file: one error, before any photo
+        batch_configs(PhotoAvatarConfig(out=str(a)), [str(a), str(b)])
     assert not (tmp_path / "out").exists()  # nothing written by the checks
 
 

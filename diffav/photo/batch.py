@@ -50,13 +50,17 @@ def batch_configs(base, photos: Sequence[str]) -> list:
 
     Raises:
         InputError: no photo, a missing photo, two photos that would share an output folder,
-            a per-photo file (``--mask``, ``--keypoints``, ``--labels``) given for several, or a bad option.
+            a per-photo file (``--mask``, ``--keypoints``, ``--labels``) given for several, an
+            ``out`` that cannot be written, or a bad option.
     """
     if not photos:
         raise InputError("give the photo: diffav avatar PHOTO [PHOTO ...] --out DIR")
     per_photo = [f"--{n}" for n in ("mask", "keypoints", "labels") if getattr(base, n)]
     if per_photo and len(photos) > 1:
         raise InputError(f"{', '.join(per_photo)} belong to one photo: give them with a single PHOTO, not {len(photos)}")
+    from diffav.io.atomic import check_writable_dir
+
+    check_writable_dir(base.out)  # once, not one failure per photo
     seen: dict[str, str] = {}
     cfgs = []
     for p in photos:
