@@ -117,28 +117,31 @@ def run_batch(cfgs: Sequence, on_item: Callable[[BatchItem], None] | None = None
         yield item
 
 
-def _worker(cfgs: list, items) -> None:
-    """One process of :func:`run_batch_parallel`: its share of the photos, one after another.
-    Ctrl-C reaches every process of the terminal's group; the workers ignore it and the parent,
-    which says what to do next, stops them (an interrupt inside a Dr.Jit operation would surface
-    as a RuntimeError with a traceback). A finished photo's files are all in place by then."""
+def _worker(tasks, items) -> None:
+    """One process of :func:`run_batch_parallel`: the next photo from ``tasks`` until its None,
+    one after another (the models loaded once). Ctrl-C reaches every process of the terminal's
+    group; the workers ignore it and the parent, which says what to do next, stops them (an
+    interrupt inside a Dr.Jit operation would surface as a RuntimeError with a traceback). A
+    finished photo's files are all in place by then."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    for item in run_batch(cfgs):
+    for item in run_batch(iter(tasks.get, None)):
         items.put(item)
 
 
 def run_batch_parallel(cfgs: Sequence, jobs: int, on_item: Callable[[BatchItem], None] | None = None) -> Iterator[BatchItem]:
-    """:func:`run_batch` over ``jobs`` processes at once, the photos dealt out in turn; yields
-    the items as they finish (so not in order). Each process is a fresh interpreter (``spawn``:
-    forking a process that runs Dr.Jit's threads is not safe), so each pays the imports and the
-    loads once. Two on 2 cores: four photos in 41.2 s against 47.8 s in one process and 60.2 s in
-    a process each, every output the same bytes (the backward is deterministic under any load).
-    Memory is ``jobs`` times a job's (about 1 GB each for a 512² photo).
+    """:func:`run_batch` over ``jobs`` processes at once, each taking the next photo when it is
+    done with one; yields the items as they finish (so not in order). Each process is a fresh
+    interpreter (``spawn``: forking a process that runs Dr.Jit's threads is not safe), so each
+    pays the imports and the loads once. Two on 2 cores: four photos in 41.2 s against 47.8 s in
+    one process and 60.2 s in a process each, every output the same bytes (the backward is
+    deterministic under any load). Memory is ``jobs`` times a job's (about 1 GB each for a 512²
+    photo).
 
     Raises:
-        RuntimeError: a process died without finishing its photos (what it finished is kept).
+        ChildProcessError: a process died (killed for memory, say): raised once the others
+            have finished every photo they could; what is finished is kept, and a rerun goes on.
     """
     import multiprocessing as mp
     import queue
@@ -148,9 +151,12 @@ def run_batch_parallel(cfgs: Sequence, jobs: int, on_item: Callable[[BatchItem],
         yield from run_batch(cfgs, on_item)
         return
     ctx = mp.get_context("spawn")
-    items = ctx.Queue()
-    shares = [[replace(c, progress=False) for c in cfgs[k::jobs]] for k in range(jobs)]
-    procs = [ctx.Process(target=_worker, args=(share, items), name=f"diffav-avatar-{k}", daemon=True) for k, share in enumerate(shares)]
+    tasks, items = ctx.Queue(), ctx.Queue()
+    for c in cfgs:
+        tasks.put(replace(c, progress=False))
+    for _ in range(jobs):
+        tasks.put(None)  # one stop per process
+    procs = [ctx.Process(target=_worker, args=(tasks, items), name=f"diffav-avatar-{k}", daemon=True) for k in range(jobs)]
     for p in procs:
         p.start()
     left = len(cfgs)
@@ -159,9 +165,11 @@ def run_batch_parallel(cfgs: Sequence, jobs: int, on_item: Callable[[BatchItem],
             try:
                 item = items.get(timeout=1.0)
             except queue.Empty:
+                # a process that died leaves its photo unfinished; the others go on with theirs and the rest
                 if not any(p.is_alive() for p in procs) and items.empty():
-                    dead = [f"{p.name} (exit {p.exitcode})" for p in procs if p.exitcode]
-                    raise RuntimeError(f"{', '.join(dead) or 'a process'} stopped with {left} photos unfinished; rerun to go on") from None
+                    names = ", ".join(f"{p.name} (exit {p.exitcode})" for p in procs if p.exitcode) or "the processes"
+                    raise ChildProcessError(f"{names} stopped with {left} photo{'s' if left != 1 else ''} unfinished; "
+                                            "rerun the same command to go on") from None
                 continue
             left -= 1
             if on_item is not None:
