@@ -691,6 +691,12 @@ def test_avatar_command_on_several_photos_resumes_and_matches_single_runs(tiny_m
     for name in ("fit.json", "texture.png", "segmentation.png", "avatar.obj", "turntable.gif"):
         assert (out / "b" / name).read_bytes() == (tmp_path / "single" / name).read_bytes(), name
     assert (out / "a" / "report.json").is_file()
+    rows = json.loads((out / "batch.json").read_text())["photos"]
+    assert [(Path(r["photo"]).name, r["status"]) for r in rows] == [("a.png", "done"), ("b.png", "done")]
+    assert rows[1]["fit_silhouette_iou"] == json.loads((out / "b" / "report.json").read_text())["metrics"]["fit"]["silhouette_iou"]
+    from diffav.io.images import read_image
+
+    assert read_image(out / "contact_sheet.png").shape[:2] == (2 * 160, 5 * 160)  # a row per photo: it and four views
     capsys.readouterr()
     (tmp_path / "c.png").write_text("no image")
     stamp = (out / "a" / "report.json").stat().st_mtime_ns
@@ -700,6 +706,9 @@ def test_avatar_command_on_several_photos_resumes_and_matches_single_runs(tiny_m
     err = captured.err.strip().splitlines()
     assert len(err) == 1 and "c.png" in err[0] and "not an image" in err[0]
     assert (out / "a" / "report.json").stat().st_mtime_ns == stamp and not (out / "c").exists()
+    rows = json.loads((out / "batch.json").read_text())["photos"]
+    assert [r["status"] for r in rows] == ["skipped", "skipped", "failed"] and "not an image" in rows[2]["error"]
+    assert rows[0]["rerender_psnr"] is not None  # a skipped photo's figures come from its report
     # Two processes at once (spawned): the same bits again.
     assert main([str(tmp_path / "a.png"), str(tmp_path / "b.png"), "--out", str(tmp_path / "par"), "--jobs", "2", *opts]) == 0
     for name in ("fit.json", "texture.png", "avatar.obj"):

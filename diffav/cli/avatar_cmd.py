@@ -50,7 +50,11 @@ def _batch(cmd: AvatarCommand, photos: list[str]) -> int:
     import time
 
     from diffav.errors import InputError
-    from diffav.photo.batch import batch_configs, run_batch_parallel
+    from diffav.photo.batch import (
+        batch_configs,
+        run_batch_parallel,
+        write_batch_summary,
+    )
     from diffav.photo.pipeline import format_summary
 
     t0 = time.perf_counter()
@@ -75,12 +79,12 @@ def _batch(cmd: AvatarCommand, photos: list[str]) -> int:
         bar.update(1)
 
     try:
-        for _ in run_batch_parallel(cfgs, cmd.jobs, show):
-            pass
+        items = list(run_batch_parallel(cfgs, cmd.jobs, show))
     finally:
         bar.close()
+    paths = write_batch_summary(cmd.out, sorted(items, key=lambda i: photos.index(i.cfg.photo)))
     print(f"avatar: {len(cfgs)} photos: {counts['done']} written, {counts['skipped']} skipped, {counts['failed']} failed; "
-          f"{time.perf_counter() - t0:.1f} s -> {cmd.out}")
+          f"{time.perf_counter() - t0:.1f} s -> {cmd.out} ({', '.join(p.name for p in paths.values())})")
     return 2 if counts["failed"] else 0
 
 

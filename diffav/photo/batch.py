@@ -11,7 +11,10 @@ same bytes).
 A batch resumes: a photo whose folder holds the ``report.json`` of the same settings, newer
 than the photo, is skipped, so a batch stopped midway starts again where it stopped and loses
 no finished avatar. A photo the job rejects (no person in it, not an image) is reported in one
-line and the batch goes on; the command then exits with 2.
+line and the batch goes on; the command then exits with 2. At the end ``DIR/batch.json`` lists
+every photo (status, folder, fit IoU, re-render PSNR, garment consistency, seconds) and
+``DIR/contact_sheet.png`` shows a row per finished photo: it, and its avatar from the front, a
+side, the back and the other side (:func:`write_batch_summary`).
 """
 
 from __future__ import annotations
@@ -180,3 +183,71 @@ def run_batch_parallel(cfgs: Sequence, jobs: int, on_item: Callable[[BatchItem],
             p.join(timeout=5.0 if not left else 0.5)
             if p.is_alive():
                 p.terminate()
+
+
+def _summary_row(item: BatchItem) -> dict:
+    """A photo's line in ``batch.json``: what became of it and its headline figures."""
+    row = {"photo": item.cfg.photo, "out": item.cfg.out, "status": item.status}
+    if item.error:
+        row["error"] = item.error
+    rep = item.report
+    if rep is None and item.status == "skipped":
+        try:
+            rep = json.loads((Path(item.cfg.out) / "report.json").read_text())
+        except (OSError, ValueError):
+            rep = None
+    if rep:
+        m = rep.get("metrics", {})
+        gc = m.get("garment_consistency") or {}
+        row.update({
+            "fit_silhouette_iou": (m.get("fit") or {}).get("silhouette_iou"),
+            "rerender_psnr": (m.get("rerender") or {}).get("psnr"),
+            "refined_psnr": (m.get("refined") or {}).get("psnr"),
+            "consistency_worst_delta_e": (gc.get("worst_delta_e") or {}).get("value"),
+            "consistency_worst_spread": (gc.get("worst_spread") or {}).get("value"),
+            "seconds": (rep.get("timings_s") or {}).get("total"),
+        })
+    return row
+
+
+def _sheet_row(item: BatchItem, tile: int) -> tuple[list, list]:
+    """The photo (letterboxed square) and four turntable frames (front, a quarter turn, the back,
+    three quarters) of a finished photo, with their labels."""
+    import numpy as np
+    from PIL import Image, ImageOps, ImageSequence
+
+    photo = ImageOps.exif_transpose(Image.open(item.cfg.photo)).convert("RGBA")  # an RGBA photo's backdrop: white
+    photo.thumbnail((tile, tile))
+    square = Image.new("RGB", (tile, tile), (255, 255, 255))
+    square.paste(photo, ((tile - photo.width) // 2, (tile - photo.height) // 2), photo)
+    images, labels = [np.asarray(square)], [Path(item.cfg.photo).name]
+    gif = Path(item.cfg.out) / "turntable.gif"
+    frames = [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(Image.open(gif))] if gif.is_file() else []
+    for k, name in enumerate(("front", "90 deg", "back", "270 deg")):
+        if frames:
+            images.append(frames[round(k * len(frames) / 4) % len(frames)])
+        else:
+            images.append(np.full((tile, tile, 3), 255, np.uint8))
+        labels.append(name if frames else "")
+    return images, labels
+
+
+def write_batch_summary(out: str | Path, items: Sequence[BatchItem], tile: int = 160) -> dict[str, Path]:
+    """``out/batch.json`` (every photo: status, folder, fit IoU, re-render PSNR, consistency,
+    seconds) and ``out/contact_sheet.png`` (a row per finished photo: the photo and four views of
+    its avatar's turntable), both written whole or not at all. Returns the paths written."""
+    from diffav.io.atomic import write_json
+    from diffav.io.images import write_png
+    from diffav.render.outputs import contact_sheet
+
+    out = Path(out)
+    paths = {"batch_json": write_json(out / "batch.json", {"photos": [_summary_row(i) for i in items]})}
+    images, labels = [], []
+    for item in items:
+        if item.status in ("done", "skipped") and (Path(item.cfg.out) / "report.json").is_file():
+            row_images, row_labels = _sheet_row(item, tile)
+            images += row_images
+            labels += row_labels
+    if images:
+        paths["contact_sheet"] = write_png(out / "contact_sheet.png", contact_sheet(images, columns=5, labels=labels, tile=tile))
+    return paths
