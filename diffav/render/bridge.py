@@ -9,6 +9,14 @@ parameters change between iterations; spp is low (2 by default); the projective 
 visibility guiding is off (``guiding="none"``: about 35x faster than the default octree on a
 silhouette, and the loss fell as fast in our runs). ``dr.freeze`` aborted the process in
 Dr.Jit 1.5 on this kind of scene, so it is not used.
+
+What a step costs now (the photo fit's silhouette, 160x80 px, 2 spp, 2 cores: 93 ms): about a
+third is Mitsuba rebuilding Embree's BVH after ``params.update()`` moves the vertices (32 ms for
+the body's 27 400 faces; Mitsuba 3.9.1 builds at ``RTC_BUILD_QUALITY_HIGH``, fixed in its
+``scene_embree.inl``, and its Embree reads no ``.embree3`` config), 35 ms the backward (15.6 ms
+of it the one-thread traversal, see :meth:`DiffRenderer._single_thread_traversal`), 4 ms the
+render, the rest torch. A coarser mesh would cut the rebuild, but its outline lies inside the
+body's (IoU 0.995 at half the faces, 0.982 at a quarter).
 """
 
 from __future__ import annotations
