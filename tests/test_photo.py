@@ -672,7 +672,7 @@ def test_finished_needs_the_same_settings_and_a_report_newer_than_the_photo(tmp_
     assert not finished(cfg)
 
 
-def test_avatar_command_on_several_photos_resumes_and_matches_single_runs(tiny_models, tmp_path, capsys):
+def test_avatar_command_on_several_photos_resumes_and_matches_single_runs(tiny_models, tmp_path, capsys, monkeypatch):
     """Two photos in one process give the bits two separate runs give; a second run skips both;
     a bad third photo is one line, exit 2, and the others stay."""
     import shutil
@@ -709,6 +709,22 @@ def test_avatar_command_on_several_photos_resumes_and_matches_single_runs(tiny_m
     rows = json.loads((out / "batch.json").read_text())["photos"]
     assert [r["status"] for r in rows] == ["skipped", "skipped", "failed"] and "not an image" in rows[2]["error"]
     assert rows[0]["rerender_psnr"] is not None  # a skipped photo's figures come from its report
+    # Finished photos are answered without starting a process for them.
+    import multiprocessing
+
+    from diffav.cli.avatar_cmd import AvatarCommand, job_config
+    from diffav.cli.common import parse
+    from diffav.photo.batch import batch_configs, run_batch_parallel
+
+    def no_processes(*a, **k):
+        raise AssertionError("a process was started for finished photos")
+
+    photos = [str(tmp_path / "a.png"), str(tmp_path / "b.png")]
+    cmd = parse(AvatarCommand, [*photos, "--out", str(out), *opts], "diffav avatar")
+    with monkeypatch.context() as mp_patch:
+        mp_patch.setattr(multiprocessing, "get_context", no_processes)
+        items = list(run_batch_parallel(batch_configs(job_config(cmd, photos[0]), photos), 2))
+    assert [i.status for i in items] == ["skipped", "skipped"] and all(i.report for i in items)
     # Two processes at once (spawned): the same bits again.
     assert main([str(tmp_path / "a.png"), str(tmp_path / "b.png"), "--out", str(tmp_path / "par"), "--jobs", "2", *opts]) == 0
     for name in ("fit.json", "texture.png", "avatar.obj"):
@@ -718,3 +734,26 @@ def test_avatar_command_on_several_photos_resumes_and_matches_single_runs(tiny_m
     assert main([str(tmp_path / "a.png"), str(tmp_path / "b.png"), "--out", str(out), "--jobs", "0", *opts]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--jobs" in err[0]
+
+
+def test_a_batch_worker_that_hits_an_os_error_sends_one_line(monkeypatch):
+    # A full disk in a --jobs process: the parent gets the message the one-process CLI prints
+    # (no traceback), not a dead process.
+    import queue
+    import signal
+
+    from diffav.photo import batch
+
+    def full_disk(cfgs):
+        raise OSError(28, "No space left on device", "/out/a/texture.png")
+        yield
+
+    monkeypatch.setattr(batch, "run_batch", full_disk)
+    tasks, items = queue.Queue(), queue.Queue()
+    before = signal.getsignal(signal.SIGINT)
+    try:
+        batch._worker(tasks, items)
+    finally:
+        signal.signal(signal.SIGINT, before)
+    err = items.get_nowait()
+    assert isinstance(err, batch._WorkerError) and err.message == "/out/a/texture.png: No space left on device"

@@ -26,7 +26,7 @@ class AvatarCommand(PhotoAvatarConfig):
         metavar="PHOTO [PHOTO ...]",
         help="the photo (JPEG or PNG, RGBA too); several: each into OUT/<its stem>, in one process, "
              "skipping those finished already.")] = ()
-    photo: Annotated[str, tyro.conf.Suppress] = ""
+    photo: Annotated[str, tyro.conf.Suppress] = ""  # the job's own, set from ``photos`` (job_config)
     jobs: Annotated[int, tyro.conf.arg(help="several photos: how many run at once, each in its own process (2 on 2 cores: "
                                             "about 1.5x the photos per hour of a process per photo; memory: about 1 GB each).")] = 1
 
@@ -37,9 +37,12 @@ def job_config(cmd: AvatarCommand, photo: str) -> PhotoAvatarConfig:
 
 
 def avatar_command(cmd: AvatarCommand) -> int:
+    from diffav.errors import InputError
     from diffav.photo.pipeline import format_summary, run_photo_avatar
 
-    photos = list(cmd.photos) or ([cmd.photo] if cmd.photo else [])
+    if isinstance(cmd.jobs, bool) or not isinstance(cmd.jobs, int) or cmd.jobs < 1:
+        raise InputError(f"--jobs must be a positive integer, got {cmd.jobs!r}")
+    photos = list(cmd.photos)
     if len(photos) <= 1:  # one photo: into --out itself, as always
         print(format_summary(run_photo_avatar(job_config(cmd, photos[0] if photos else ""))))
         return 0
@@ -49,7 +52,6 @@ def avatar_command(cmd: AvatarCommand) -> int:
 def _batch(cmd: AvatarCommand, photos: list[str]) -> int:
     import time
 
-    from diffav.errors import InputError
     from diffav.photo.batch import (
         batch_configs,
         run_batch_parallel,
@@ -58,8 +60,6 @@ def _batch(cmd: AvatarCommand, photos: list[str]) -> int:
     from diffav.photo.pipeline import format_summary
 
     t0 = time.perf_counter()
-    if isinstance(cmd.jobs, bool) or cmd.jobs < 1:
-        raise InputError(f"--jobs must be a positive integer, got {cmd.jobs!r}")
     cfgs = batch_configs(job_config(cmd, photos[0]), photos)  # every check before any work
     counts = {"done": 0, "skipped": 0, "failed": 0}
     # One photo at a time shows each job's own stage bar; several at once (their bars off), one
@@ -82,7 +82,8 @@ def _batch(cmd: AvatarCommand, photos: list[str]) -> int:
         items = list(run_batch_parallel(cfgs, cmd.jobs, show))
     finally:
         bar.close()
-    paths = write_batch_summary(cmd.out, sorted(items, key=lambda i: photos.index(i.cfg.photo)))
+    order = {p: k for k, p in enumerate(photos)}  # the items come as they finish
+    paths = write_batch_summary(cmd.out, sorted(items, key=lambda i: order[i.cfg.photo]))
     print(f"avatar: {len(cfgs)} photos: {counts['done']} written, {counts['skipped']} skipped, {counts['failed']} failed; "
           f"{time.perf_counter() - t0:.1f} s -> {cmd.out} ({', '.join(p.name for p in paths.values())})")
     return 2 if counts["failed"] else 0

@@ -37,7 +37,7 @@ class BatchItem:
     Attributes:
         cfg: the photo's :class:`~diffav.photo.pipeline.PhotoAvatarConfig` (its own ``out``).
         status: ``done`` (written now), ``skipped`` (a finished report of the same settings was
-            there) or ``failed``. report: the job's report (None unless ``done``).
+            there) or ``failed``. report: the job's report, written now or found (None when ``failed``).
         error: the one-line reason of a failure.
     """
 
@@ -78,18 +78,26 @@ def batch_configs(base, photos: Sequence[str]) -> list:
     return cfgs
 
 
-def finished(cfg) -> bool:
-    """Whether ``cfg.out`` holds this job's finished result: the ``report.json`` the job writes
-    last (atomically), of the same settings (display-only ones aside), newer than the photo."""
+def finished_report(cfg) -> dict | None:
+    """The report in ``cfg.out`` when it is this job's finished result (the ``report.json`` the
+    job writes last, atomically, of the same settings, display-only ones aside, newer than the
+    photo); None otherwise."""
     report = Path(cfg.out) / "report.json"
     try:
         if report.stat().st_mtime < Path(cfg.photo).stat().st_mtime:
-            return False
-        settings = json.loads(report.read_text()).get("settings", {})
+            return None
+        rep = json.loads(report.read_text())
+        settings = rep.get("settings", {})
     except (OSError, ValueError, AttributeError):
-        return False
+        return None
     want = json.loads(json.dumps(asdict(cfg)))  # the report's JSON types (tuples as lists)
-    return {k: v for k, v in settings.items() if k not in DISPLAY_ONLY} == {k: v for k, v in want.items() if k not in DISPLAY_ONLY}
+    same = {k: v for k, v in settings.items() if k not in DISPLAY_ONLY} == {k: v for k, v in want.items() if k not in DISPLAY_ONLY}
+    return rep if same else None
+
+
+def finished(cfg) -> bool:
+    """Whether ``cfg.out`` holds this job's finished result (see :func:`finished_report`)."""
+    return finished_report(cfg) is not None
 
 
 def run_batch(cfgs: Sequence, on_item: Callable[[BatchItem], None] | None = None) -> Iterator[BatchItem]:
@@ -104,8 +112,9 @@ def run_batch(cfgs: Sequence, on_item: Callable[[BatchItem], None] | None = None
 
     completer = None
     for cfg in cfgs:
-        if finished(cfg):
-            item = BatchItem(cfg, "skipped")
+        done = finished_report(cfg)
+        if done is not None:
+            item = BatchItem(cfg, "skipped", report=done)
         else:
             if completer is None:
                 from diffav.completion.model import Completer, shipped_models_dir
@@ -126,11 +135,24 @@ def _worker(tasks, items) -> None:
     group; the workers ignore it and the parent, which says what to do next, stops them (an
     interrupt inside a Dr.Jit operation would surface as a RuntimeError with a traceback). A
     finished photo's files are all in place by then."""
+    import multiprocessing as mp
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    for item in run_batch(iter(tasks.get, None)):
-        items.put(item)
+    try:
+        for item in run_batch(iter(tasks.get, None)):
+            items.put(item)
+    except OSError as exc:  # what the CLI turns into one line; a bug keeps its traceback
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        items.put(_WorkerError(mp.current_process().name, f"{where}{exc.strerror or exc}"))
+
+
+@dataclass
+class _WorkerError:
+    """What a process of :func:`run_batch_parallel` sends instead of an item when it stops on an OSError."""
+
+    process: str
+    message: str
 
 
 def run_batch_parallel(cfgs: Sequence, jobs: int, on_item: Callable[[BatchItem], None] | None = None) -> Iterator[BatchItem]:
@@ -149,24 +171,36 @@ def run_batch_parallel(cfgs: Sequence, jobs: int, on_item: Callable[[BatchItem],
     import multiprocessing as mp
     import queue
 
-    jobs = max(1, min(int(jobs), len(cfgs)))
+    todo = []
+    for c in cfgs:  # the finished ones here: no process started for them
+        done = finished_report(c)
+        if done is None:
+            todo.append(c)
+            continue
+        item = BatchItem(c, "skipped", report=done)
+        if on_item is not None:
+            on_item(item)
+        yield item
+    jobs = max(1, min(int(jobs), len(todo)))
     if jobs == 1:
-        yield from run_batch(cfgs, on_item)
+        yield from run_batch(todo, on_item)
         return
     ctx = mp.get_context("spawn")
     tasks, items = ctx.Queue(), ctx.Queue()
-    for c in cfgs:
+    for c in todo:
         tasks.put(replace(c, progress=False))
     for _ in range(jobs):
         tasks.put(None)  # one stop per process
     procs = [ctx.Process(target=_worker, args=(tasks, items), name=f"diffav-avatar-{k}", daemon=True) for k in range(jobs)]
     for p in procs:
         p.start()
-    left = len(cfgs)
+    left = len(todo)
     try:
         while left:
             try:
                 item = items.get(timeout=1.0)
+                if isinstance(item, _WorkerError):  # a full disk, say: the sequential job's one line, exit 1
+                    raise ChildProcessError(f"{item.process}: {item.message}; the finished photos are kept, rerun to go on")
             except queue.Empty:
                 # a process that died leaves its photo unfinished; the others go on with theirs and the rest
                 if not any(p.is_alive() for p in procs) and items.empty():
@@ -191,11 +225,6 @@ def _summary_row(item: BatchItem) -> dict:
     if item.error:
         row["error"] = item.error
     rep = item.report
-    if rep is None and item.status == "skipped":
-        try:
-            rep = json.loads((Path(item.cfg.out) / "report.json").read_text())
-        except (OSError, ValueError):
-            rep = None
     if rep:
         m = rep.get("metrics", {})
         gc = m.get("garment_consistency") or {}
@@ -244,7 +273,7 @@ def write_batch_summary(out: str | Path, items: Sequence[BatchItem], tile: int =
     paths = {"batch_json": write_json(out / "batch.json", {"photos": [_summary_row(i) for i in items]})}
     images, labels = [], []
     for item in items:
-        if item.status in ("done", "skipped") and (Path(item.cfg.out) / "report.json").is_file():
+        if item.report is not None:
             row_images, row_labels = _sheet_row(item, tile)
             images += row_images
             labels += row_labels
