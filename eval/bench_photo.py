@@ -196,7 +196,7 @@ def cli_run(code_root: Path, photo: Path, out: Path, refine: bool) -> dict:
 BATCH_SAME = ("fit.json", "texture.png", "segmentation.png", "displacement.exr", "avatar.obj", "turntable.gif")
 
 
-def batch_rows(args, work: Path, photos: list, records: dict, row) -> None:
+def batch_rows(work: Path, photos: list, records: dict, row) -> None:
     """Every default-job photo of the run through one ``diffav avatar P1 P2 ...`` process (this
     checkout), against the sum of their own processes' walls, and their outputs compared."""
     import shutil
@@ -217,13 +217,12 @@ def batch_rows(args, work: Path, photos: list, records: dict, row) -> None:
             shutil.rmtree(work / f"{name}_out", ignore_errors=True)  # a finished batch would skip every photo
             done.write_text(json.dumps({"wall": cli_process(ROOT, inputs, work / f"{name}_out", ["--jobs", str(jobs)])}))
         walls[jobs] = json.loads(done.read_text())["wall"]
-    rec = {"wall": walls[1]}
     singles = [records[(name, False, "new")]["wall"] for name, _, _ in photos] * 2  # a photo's own process, its copy's the same
     n = len(inputs)
     row("[AS A USER] several photos in one process: wall time", f"{n} photos ({', '.join(k for _, k, _ in photos)}, each twice); "
         "`diffav avatar P1 P2 ... --out DIR`, warm kernel cache, this checkout",
-        f"{sum(singles):.1f} s in {n} processes -> {rec['wall']:.1f} s in one ({sum(singles) / rec['wall']:.2f}×; "
-        f"{(sum(singles) - rec['wall']) / max(n - 1, 1):.1f} s saved per photo after the first)")
+        f"{sum(singles):.1f} s in {n} processes -> {walls[1]:.1f} s in one ({sum(singles) / walls[1]:.2f}×; "
+        f"{(sum(singles) - walls[1]) / max(n - 1, 1):.1f} s saved per photo after the first)")
     row("[AS A USER] several photos, two processes at once (--jobs 2): wall time", f"the same {n} photos, this checkout",
         f"{sum(singles):.1f} s in {n} processes one after another -> {walls[2]:.1f} s ({sum(singles) / walls[2]:.2f}×)")
 
@@ -321,7 +320,7 @@ def speed(args) -> None:
                 vals.append(f"{label} {fmt.format(b)} -> {fmt.format(a)} ({d:+.2f} %)")
             row(f"[AS A USER] {job} results: before -> now", name, "; ".join(vals), "within 0.5 %", "yes" if ok else "no")
     if args.speed_batch and len(photos) > 1:
-        batch_rows(args, work, photos, records, row)
+        batch_rows(work, photos, records, row)
     if args.baseline:
         for refine in (False, True):
             rs = ratios[refine]
