@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import torch
 
+from diffav.core.keypoint_names import COCO17_NAMES  # noqa: F401  (re-exported; torch-free there, for the photo inputs)
+
 # Coarse body parts, DensePose-like but without its front/back split. 0 is background.
 PART_NAMES: tuple[str, ...] = (
     "background",
@@ -29,26 +31,6 @@ PART_NAMES: tuple[str, ...] = (
     "lower_leg_r",
     "foot_l",
     "foot_r",
-)
-
-COCO17_NAMES: tuple[str, ...] = (
-    "nose",
-    "left_eye",
-    "right_eye",
-    "left_ear",
-    "right_ear",
-    "left_shoulder",
-    "right_shoulder",
-    "left_elbow",
-    "right_elbow",
-    "left_wrist",
-    "right_wrist",
-    "left_hip",
-    "right_hip",
-    "left_knee",
-    "right_knee",
-    "left_ankle",
-    "right_ankle",
 )
 
 

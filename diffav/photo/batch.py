@@ -52,7 +52,7 @@ def batch_configs(base, photos: Sequence[str]) -> list:
     (every option, every photo's file, no two photos with the same stem) before any work.
 
     Raises:
-        InputError: no photo, a missing photo, two photos that would share an output folder,
+        InputError: no photo, a missing or unreadable photo, two photos that would share an output folder,
             a per-photo file (``--mask``, ``--keypoints``, ``--labels``) given for several, an
             ``out`` that cannot be written, or a bad option.
     """
@@ -62,6 +62,7 @@ def batch_configs(base, photos: Sequence[str]) -> list:
     if per_photo and len(photos) > 1:
         raise InputError(f"{', '.join(per_photo)} belong to one photo: give them with a single PHOTO, not {len(photos)}")
     from diffav.io.atomic import check_writable_dir
+    from diffav.photo.inputs import check_readable
 
     check_writable_dir(base.out)  # once, not one failure per photo
     seen: dict[str, str] = {}
@@ -70,6 +71,7 @@ def batch_configs(base, photos: Sequence[str]) -> list:
         path = Path(p)
         if not path.is_file():
             raise InputError(f"{p}: photo not found" if not path.exists() else f"{p}: is a folder, not a photo")
+        check_readable(path, "photo")  # a photo that is not an image fails alone, the batch going on
         stem = path.stem
         if stem in seen:
             raise InputError(f"{seen[stem]} and {p} would share the output folder {Path(base.out) / stem}; rename one")

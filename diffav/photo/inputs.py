@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from diffav.body.base import COCO17_NAMES
+from diffav.core.keypoint_names import COCO17_NAMES
 from diffav.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -136,6 +136,16 @@ def _too_many_pixels(path: Path, claimed: str) -> InputError:
     )
 
 
+def check_readable(path: Path, what: str) -> None:
+    """Raise :class:`InputError` (one line naming ``path``) when the file cannot be opened for
+    reading (permissions, a dangling link); cheap: nothing is read."""
+    try:
+        with open(path, "rb"):
+            pass
+    except OSError as exc:
+        raise InputError(f"{path}: {what} cannot be read ({exc.strerror or exc})") from None
+
+
 def load_photo(path: str | Path, max_side: int = 1024) -> Photo:
     """Read a JPEG/PNG (grey, RGB, RGBA or paletted; 8 or 16 bit) the right way up (its EXIF
     Orientation applied) and scale it to at most ``max_side`` pixels on its long side.
@@ -158,6 +168,7 @@ def load_photo(path: str | Path, max_side: int = 1024) -> Photo:
         raise InputError(f"{path}: photo not found")
     if path.is_dir():
         raise InputError(f"{path}: is a folder, not a photo")
+    check_readable(path, "photo")
     try:
         with warnings.catch_warnings():
             # PIL warns from 89.5 megapixels (and raises from twice that); this job applies its

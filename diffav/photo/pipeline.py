@@ -451,19 +451,17 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
         report: write ``report.json`` and ``report.png``; the demo writes its own, which holds
             this one.
     """
-    from diffav.avatar.assemble import assemble_avatar, avatar_render_mesh
-    from diffav.body import default_body
-    from diffav.completion.model import Completer, shipped_models_dir
     from diffav.io.atomic import check_writable_dir, ensure_writable_dir
-    from diffav.photo.fit import FitConfig, fit_body
-    from diffav.photo.flat import rerender_flat
     from diffav.photo.inputs import load_photo
-    from diffav.photo.partial import photo_partial_maps
-    from diffav.render.backend import set_backend
 
     t_start = time.perf_counter()
     cfg.validate()
     check_writable_dir(cfg.out)
+    # Read before torch, Mitsuba and the body load and before the bar is drawn: a bad --out or
+    # photo is one line within a second or two, not after the ~30 s of a cold start.
+    t0 = time.perf_counter()
+    photo = load_photo(cfg.photo, cfg.max_side)
+    t_photo = time.perf_counter() - t0
     if cfg.repose and cfg.repose != "walk":
         from diffav.photo.animate import load_pose_frames
 
@@ -472,10 +470,19 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
         from diffav.photo.animate import parse_reshape
 
         parse_reshape(cfg.reshape)
+    from diffav.avatar.assemble import assemble_avatar, avatar_render_mesh
+    from diffav.body import default_body
+    from diffav.completion.model import Completer, shipped_models_dir
+    from diffav.photo.fit import FitConfig, fit_body
+    from diffav.photo.flat import rerender_flat
+    from diffav.photo.partial import photo_partial_maps
+    from diffav.render.backend import set_backend
+
     st = Stages(cfg.progress, 12 + bool(cfg.refine) + bool(report), torch_threads=cfg.torch_threads)
+    st.seconds["inputs"] = round(t_photo, 3)
+    st.bar.update(1)
     timings: dict[str, float] = {}
     try:
-        photo = st.run("inputs", load_photo, cfg.photo, cfg.max_side)
         body = None
 
         def load():
