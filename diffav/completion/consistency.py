@@ -1,7 +1,7 @@
 """Does a completed texture look like the garments the photo showed? A score without ground truth.
 
 For each garment label (skin, hair, upper, lower) with enough seen and unseen texels, the
-texture's colours are compared in CIELAB (:func:`skimage.color.rgb2lab`, D65) between the texels
+texture's colours are compared in CIELAB (:func:`diffav.core.colour.srgb_to_lab`, D65) between the texels
 the photo saw and those the completion invented:
 
 - ``delta_e``: ΔE76 between the median colour of the unseen texels and that of the seen ones
@@ -45,7 +45,9 @@ throughout.
 from __future__ import annotations
 
 import numpy as np
+import torch
 
+from diffav.core.colour import delta_e_cie76, srgb_to_lab_np
 from diffav.core.labels import GARMENT_LABELS
 
 # The labels the score looks at: the face is mostly seen (frontal photos), shoes are tiny.
@@ -66,9 +68,7 @@ NATURAL_RANGE: dict[str, dict[str, tuple[float, float, float]]] = {
 }
 
 def _lab(texture: np.ndarray) -> np.ndarray:
-    from skimage.color import rgb2lab
-
-    return rgb2lab(np.clip(texture, 0.0, 1.0).astype(np.float64))
+    return srgb_to_lab_np(np.clip(texture, 0.0, 1.0))
 
 
 def _chroma_p90(ab: np.ndarray, centre: np.ndarray, floor: float = SPREAD_FLOOR) -> float:
@@ -110,8 +110,6 @@ def garment_consistency(texture, segmentation, seen, layout, min_texels: int = 5
     if unknown:
         raise ValueError(f"unknown labels {unknown}; known: {GARMENT_LABELS}")
 
-    from skimage.color import deltaE_cie76
-
     lab = _lab(tex)
     scores: dict[str, dict] = {}
     skipped: list[str] = []
@@ -123,7 +121,7 @@ def garment_consistency(texture, segmentation, seen, layout, min_texels: int = 5
             continue
         ms, mu = np.median(s, 0), np.median(u, 0)
         scores[name] = {
-            "delta_e": float(deltaE_cie76(mu, ms)),
+            "delta_e": float(delta_e_cie76(torch.from_numpy(mu), torch.from_numpy(ms))),
             "spread": _chroma_p90(u[:, 1:], ms[1:], spread_floor) / _chroma_p90(s[:, 1:], ms[1:], spread_floor),
             "seen": len(s),
             "unseen": len(u),

@@ -81,6 +81,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from diffav.completion.context import UVContext
+from diffav.core.colour import lab_to_srgb_np, srgb_to_lab_np
 from diffav.core.labels import GARMENT_LABELS
 
 
@@ -215,13 +216,11 @@ def relabel_limb_skin(partial_labels, partial_texture, seen, ctx: UVContext, min
     On ryota.png the parser calls 132 grey hoodie texels of the torso (the hood's collar) and 60 of
     the hands (cuffs) skin: left so, they made the seen skin's median grey and every score of the
     skin meaningless."""
-    from skimage.color import rgb2lab
-
     from diffav.body.base import PART_NAMES
 
     lab = np.asarray(partial_labels).astype(np.int64).copy()
     have = np.asarray(seen, bool) & ctx.layout & (lab > 0)
-    colours = rgb2lab(np.clip(np.asarray(partial_texture, np.float64), 0, 1))
+    colours = srgb_to_lab_np(np.clip(np.asarray(partial_texture, np.float64), 0, 1))
     skin, face = GARMENT_LABELS.index("skin"), GARMENT_LABELS.index("face")
 
     def parts_of(kinds):
@@ -492,8 +491,6 @@ def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContex
         (R, R, 3) float32 in [0, 1]: seen layout texels the photo's, unseen ones guided, off the
         layout the network's.
     """
-    from skimage.color import lab2rgb, rgb2lab
-
     from diffav.completion.consistency import _chroma_p90
     from diffav.completion.prior import structural_prior
 
@@ -501,12 +498,12 @@ def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContex
     part = np.clip(np.asarray(partial_texture, np.float32), 0, 1)
     seen = np.asarray(seen, bool) & ctx.layout
     seg = np.asarray(labels).astype(np.int64)
-    L_part = rgb2lab(part.astype(np.float64))
+    L_part = srgb_to_lab_np(part)
     sources = copy_sources(L_part, seen, seg, ctx, cfg, details=details)
     prior_seg = hair_from_top_of_head(seg, seen, ctx, cfg)
     sources = sources | (prior_seg != seg)
     prior = structural_prior(part, seen, prior_seg, ctx.mirror, ctx.layout, sources=sources)
-    L_net, L_prior = (rgb2lab(x.astype(np.float64)) for x in (net, prior))
+    L_net, L_prior = (srgb_to_lab_np(x) for x in (net, prior))
     out = L_prior.copy()
     out[~ctx.layout] = L_net[~ctx.layout]
     unseen = ctx.layout & ~seen
@@ -526,7 +523,7 @@ def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContex
             name = GARMENT_LABELS[label] if label < len(GARMENT_LABELS) else str(label)
             details[name] = {"delta_e": drift, "spread": spread, "w": w}
     _hold_lab(out, L_part, seen, seg, ctx.layout, cfg)
-    rgb = np.clip(lab2rgb(out), 0, 1).astype(np.float32)
+    rgb = np.clip(lab_to_srgb_np(out), 0, 1).astype(np.float32)
     rgb[seen] = part[seen]
     return rgb
 
@@ -681,13 +678,11 @@ def _hold_to_seen(srgb, seen, labels, layout, cfg: GuideConfig) -> np.ndarray:
     srgb = np.clip(np.asarray(srgb, np.float32), 0, 1)
     if cfg.max_delta_e <= 0 and not cfg.hold_spread:
         return srgb
-    from skimage.color import lab2rgb, rgb2lab
-
     seen = np.asarray(seen, bool)
     labels = np.asarray(labels)
-    lab = rgb2lab(srgb.astype(np.float64))
+    lab = srgb_to_lab_np(srgb)
     _hold_lab(lab, lab, seen, labels, layout, cfg)
-    held = np.clip(lab2rgb(lab), 0, 1).astype(np.float32)
+    held = np.clip(lab_to_srgb_np(lab), 0, 1).astype(np.float32)
     keep = seen | ~np.asarray(layout, bool)
     held[keep] = srgb[keep]
     return held

@@ -91,14 +91,16 @@ def read_label_images(folder: str | Path, views) -> list[np.ndarray]:
 
 
 def colour_cluster_labels(scan, k: int = CLUSTERS, seed: int = 0) -> np.ndarray:
-    """(F,) per-face colour-cluster ids 1..k (k-means in CIE Lab of the face colours)."""
+    """(F,) per-face colour-cluster ids 1..k (k-means in CIELAB of the face colours,
+    :mod:`diffav.core.colour`)."""
     import cv2
+
+    from diffav.core.colour import srgb_to_lab_np
+    from diffav.io.images import linear_to_srgb
 
     f = np.arange(len(scan.faces))
     cols = scan.face_colors_at(f, np.full((len(f), 3), 1 / 3))
-    from diffav.io.images import linear_to_srgb
-
-    lab = cv2.cvtColor(linear_to_srgb(cols).astype(np.float32)[None], cv2.COLOR_RGB2Lab)[0]
+    lab = srgb_to_lab_np(linear_to_srgb(cols)).astype(np.float32)
     k = max(1, min(k, len(np.unique(np.round(lab, 1), axis=0))))
     cv2.setRNGSeed(seed)
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.1)
