@@ -22,6 +22,23 @@ from diffav.errors import require
 # MediaPipe landmark index of each of KEYPOINT_NAMES (-1: MediaPipe has none).
 MEDIAPIPE_TO_KEYPOINTS = (0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28, 31, 32, -1, -1, 29, 30)
 
+# MediaPipe Pose's 33 landmarks in its order (``mp.solutions.pose.PoseLandmark``, lower case):
+# the rows of :attr:`Detection.world_landmarks`. Written out so that reading a fit.json needs no
+# mediapipe; tests/test_detect_world.py checks it against the installed package.
+MEDIAPIPE_LANDMARK_NAMES: tuple[str, ...] = (
+    "nose", "left_eye_inner", "left_eye", "left_eye_outer", "right_eye_inner", "right_eye", "right_eye_outer",
+    "left_ear", "right_ear", "mouth_left", "mouth_right", "left_shoulder", "right_shoulder", "left_elbow",
+    "right_elbow", "left_wrist", "right_wrist", "left_pinky", "right_pinky", "left_index", "right_index",
+    "left_thumb", "right_thumb", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
+    "left_heel", "right_heel", "left_foot_index", "right_foot_index",
+)
+
+# How MediaPipe's world landmarks are laid out (its documentation, and checked on
+# tests/data/ryota.png: the nose 0.65 m above the hips, the left shoulder at +x for a person
+# facing the camera).
+WORLD_FRAME = ("MediaPipe Pose world landmarks: metres, origin midway between the hips; x to the image's right, "
+               "y down, z away from the camera (smaller z: nearer); scale and depth are the model's estimate")
+
 
 @dataclass
 class Detection:
@@ -31,11 +48,16 @@ class Detection:
         keypoints: (23, 3) float32 x, y (pixels), visibility in [0, 1]; all zero when no person.
         mask: (H, W) bool person mask (segmentation probability > 0.5); all False when none.
         probability: (H, W) float32 segmentation probability.
+        world_landmarks: (33, 3) float32 MediaPipe's 3D landmarks (:data:`MEDIAPIPE_LANDMARK_NAMES`
+            order; metres, hip-centred, axes in :data:`WORLD_FRAME`), or None when no person.
+        world_visibility: (33,) float32 their visibility in [0, 1], or None with them.
     """
 
     keypoints: np.ndarray
     mask: np.ndarray
     probability: np.ndarray
+    world_landmarks: np.ndarray | None = None
+    world_visibility: np.ndarray | None = None
 
     @property
     def found(self) -> bool:
@@ -149,4 +171,9 @@ def detect_person(srgb8: np.ndarray, need: str = "a person mask and keypoints", 
             kp[k] = (p.x * w - 0.5, p.y * h - 0.5, float(np.clip(p.visibility, 0.0, 1.0)) if inside else 0.0)
         if res.segmentation_mask is not None:
             prob = np.asarray(res.segmentation_mask, np.float32)
-    return Detection(kp, prob > 0.5, prob)
+    world = world_vis = None
+    if res.pose_world_landmarks is not None:
+        wl = res.pose_world_landmarks.landmark
+        world = np.array([(p.x, p.y, p.z) for p in wl], np.float32).reshape(-1, 3)
+        world_vis = np.clip(np.array([p.visibility for p in wl], np.float32), 0.0, 1.0)
+    return Detection(kp, prob > 0.5, prob, world, world_vis)

@@ -98,6 +98,9 @@ class PersonEvidence:
         sources: where each came from: {"mask": "user" | "alpha" | "mediapipe", ...}.
         warnings: one line per problem worked around.
         cut_off: image borders the person touches (``top``, ``bottom``, ``left``, ``right``).
+        world_landmarks: (33, 3) float32 MediaPipe's 3D world landmarks of the same person as
+            the keypoints (metres, hip-centred; :data:`diffav.photo.detect.WORLD_FRAME`), or None
+            (keypoints from the user, or no MediaPipe). world_visibility: (33,) float32 or None.
     """
 
     mask: np.ndarray
@@ -106,6 +109,8 @@ class PersonEvidence:
     sources: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
     cut_off: list = field(default_factory=list)
+    world_landmarks: np.ndarray | None = None
+    world_visibility: np.ndarray | None = None
 
 
 def _exif_focal_35mm(im) -> float | None:

@@ -202,7 +202,7 @@ def gather_evidence(photo, cfg: PhotoAvatarConfig, during=None):
 
     warnings: list[str] = []
     sources: dict[str, str] = {}
-    mask = kp = None
+    mask = kp = world = world_vis = None
     if cfg.mask:
         mask, sources["mask"] = load_mask(cfg.mask, photo), "user"
     elif photo.alpha is not None:
@@ -234,6 +234,8 @@ def gather_evidence(photo, cfg: PhotoAvatarConfig, during=None):
             raise InputError(f"{photo.path}: no person found (MediaPipe found no body in the photo)")
         if kp is None:
             kp, sources["keypoints"] = det.keypoints, "mediapipe"
+            if det.world_landmarks is not None:  # the same person's, for a depth term (issue 23)
+                world, world_vis = det.world_landmarks, det.world_visibility
         if mask is None:
             mask, sources["mask"] = det.mask, "mediapipe"
     else:
@@ -245,7 +247,7 @@ def gather_evidence(photo, cfg: PhotoAvatarConfig, during=None):
         warnings.append(f"{photo.path}: the person is cut off by the frame ({', '.join(cut)}); going on, the missing parts come from the completion")
     for w in warnings:
         log.warning("%s", w)
-    return PersonEvidence(mask, kp, labels, sources, warnings, cut)
+    return PersonEvidence(mask, kp, labels, sources, warnings, cut, world, world_vis)
 
 
 def intrinsics_for(photo, cfg: PhotoAvatarConfig) -> tuple[np.ndarray, dict]:
@@ -366,8 +368,10 @@ def write_outputs(out: Path, avatar, completion, partial, fit_info: dict) -> dic
 
 
 def fit_record(body, photo, fit, evidence, focal: dict) -> dict:
-    """fit.json: the camera (OpenCV, the original photo's pixels), pose, shape, keypoints."""
+    """fit.json: the camera (OpenCV, the original photo's pixels), pose, shape, keypoints (and
+    MediaPipe's 3D world landmarks when it found the keypoints)."""
     from diffav.body.anny_body import PHENOTYPES
+    from diffav.photo.detect import MEDIAPIPE_LANDMARK_NAMES, WORLD_FRAME
     from diffav.photo.inputs import KEYPOINT_NAMES
 
     w, h = photo.original_size
@@ -376,6 +380,11 @@ def fit_record(body, photo, fit, evidence, focal: dict) -> dict:
     kp = evidence.keypoints.copy()
     kp[:, :2] /= photo.scale
     proj, _ = cam.project(fit.joints.astype(np.float64))
+    world = None
+    if evidence.world_landmarks is not None:
+        world = {"names": list(MEDIAPIPE_LANDMARK_NAMES), "frame": WORLD_FRAME,
+                 "xyz": np.round(evidence.world_landmarks.astype(np.float64), 4).tolist(),
+                 "visibility": np.round(evidence.world_visibility.astype(np.float64), 3).tolist()}
     return {
         "format": "diffav-photo-fit-1",
         "photo": photo.path,
@@ -388,6 +397,7 @@ def fit_record(body, photo, fit, evidence, focal: dict) -> dict:
         "bones": list(body.bone_names),
         "shape": {k: float(v) for k, v in zip(PHENOTYPES, fit.shape)},
         "keypoints": {"names": list(KEYPOINT_NAMES), "input": np.round(kp, 2).tolist(), "fitted": np.round(proj, 2).tolist()},
+        "world_landmarks": world,
         "sources": evidence.sources,
         "metrics": fit.metrics,
     }
