@@ -305,6 +305,49 @@ JOB_FILES = {"avatar.glb", "avatar.obj", "avatar.mtl", "avatar.png", "texture.pn
              "partial_texture.png", "partial_segmentation.png", "visibility.png", "fit.json", "turntable.gif", "photo.png", "report.json", "report.png"}
 
 
+# The demo tests' subject. Subject 1 (used until 2026-12-22) sat on a knife-edge of MediaPipe's
+# pose model at this size: on an AVX2 EPYC its photo came out as a person facing away (left and
+# right swapped, the fit turned 128 degrees), while the same photo with 2 grey levels of noise
+# came out facing the camera. Another CPU's kernels move MediaPipe's numbers by about that much,
+# so the end-to-end bounds below held on one CPU only. Subject 5's detection is stable under such
+# perturbations (test_demo_test_photo_is_detected_stably checks it).
+DEMO_TEST_INDEX = 5
+
+
+def _detection_spread(srgb8: np.ndarray, trials: int = 4) -> tuple[list[bool], float]:
+    """MediaPipe's keypoints on a photo and on ``trials`` perturbed copies (2 grey levels of
+    noise, 1-2 pixel shifts: about what another CPU's kernels change): whether each copy's
+    shoulders face the camera, and the largest keypoint move (pixels, the shift taken out)."""
+    from diffav.photo.detect import detect_person
+    from diffav.photo.inputs import KEYPOINT_NAMES
+
+    ls, rs = KEYPOINT_NAMES.index("left_shoulder"), KEYPOINT_NAMES.index("right_shoulder")
+    base = detect_person(srgb8).keypoints
+    rng = np.random.default_rng(0)
+    facing, spread = [bool(base[ls, 0] >= base[rs, 0])], 0.0
+    for t in range(trials):
+        shift = t // 2
+        img = np.roll(srgb8.astype(np.int16) + rng.integers(-2, 3, srgb8.shape), shift, axis=1)
+        kp = detect_person(np.clip(img, 0, 255).astype(np.uint8)).keypoints
+        facing.append(bool(kp[ls, 0] >= kp[rs, 0]))
+        spread = max(spread, float(np.abs(kp[:17, :2] - base[:17, :2] - (shift, 0)).max()))
+    return facing, spread
+
+
+def test_demo_test_photo_is_detected_stably(backend, body):
+    """The end-to-end demo test's bounds assume MediaPipe reads its photo the same way on any
+    CPU: its keypoints move by a few pixels at most when the photo changes by rounding-sized
+    amounts, and the person faces the camera in every copy (subject 1 failed this: one copy in
+    six faced away, keypoints 74 pixels apart)."""
+    pytest.importorskip("mediapipe")
+    from diffav.demo import DemoSettings, render_photo, synthetic_subject
+
+    cfg = DemoSettings(out="unused", seed=0, index=DEMO_TEST_INDEX, **FAST_DEMO)
+    _, mesh = synthetic_subject(body, cfg)
+    facing, spread = _detection_spread(render_photo(mesh, cfg).srgb8)
+    assert all(facing) and spread < 6.0, (facing, spread)
+
+
 @pytest.mark.usefixtures("one_torch_thread")
 def test_demo_runs_as_a_user_with_no_ground_truth_input(tiny_models, tmp_path, backend):
     """By default the photo goes through the photo job with nothing but photo.png: MediaPipe's
@@ -317,7 +360,7 @@ def test_demo_runs_as_a_user_with_no_ground_truth_input(tiny_models, tmp_path, b
     from diffav.nn.parser import shipped_parser_path
 
     out = tmp_path / "demo"
-    report = run_demo(DemoSettings(out=str(out), models=str(tiny_models), seed=0, index=1, **FAST_DEMO))
+    report = run_demo(DemoSettings(out=str(out), models=str(tiny_models), seed=0, index=DEMO_TEST_INDEX, **FAST_DEMO))
     assert {p.name for p in out.iterdir()} == JOB_FILES
     assert json.loads((out / "report.json").read_text()) == report
     assert report["mode"] == "as a user" and report["ground_truth_inputs"] == []
@@ -328,12 +371,13 @@ def test_demo_runs_as_a_user_with_no_ground_truth_input(tiny_models, tmp_path, b
     assert job["photo"] == str(out / "photo.png") and job["settings"]["mask"] is None and job["settings"]["focal_px"] is None
     assert set(report["timings_s"]) >= {"load", *STAGES[:-1], "total"}
     pv, tr = report["metrics"]["photo_view"], report["metrics"]["truth"]
-    # Measured 14.82 dB and 26.4 % (tiny untrained models, so the texels the photo did not see are noise).
+    # A body facing the camera sees about a quarter of the UV layout; a fit turned away (MediaPipe
+    # taking the person's left for the right) sees far less: 0.16 on subject 1, which failed here.
     assert "optimise" in pv["what"] and 12 < pv["rerender"]["psnr"] < 18 and 0.2 < pv["uv_coverage"] < 0.33
-    # MediaPipe's mask, 60 + 6 fit iterations: IoU 0.88 when measured (seed 0, subject 1).
+    # MediaPipe's mask, 60 + 6 fit iterations: IoU 0.91 on an AVX2 EPYC (a fit turned away: 0.48).
     assert pv["fit_silhouette_iou"] > 0.75, pv
     assert [v["camera"] for v in tr["novel_views"]] == ["yaw_90", "yaw_180"]
-    # Measured IoU 0.50 (yaw 90) and 0.78 (yaw 180) with this short fit.
+    # The unseen views with this short fit: 0.54 (yaw 90) on an AVX2 EPYC; a fit turned away: 0.44.
     assert all(v["pixels"] > 0 and 0.4 < v["silhouette_iou"] <= 1 for v in tr["novel_views"]), tr["novel_views"]
     assert tr["alignment"]["focal_px"]["used"] != pytest.approx(tr["alignment"]["focal_px"]["true"], rel=0.05)
     assert set(tr["uv"]) >= {"texture_psnr", "segmentation_accuracy", "displacement_mae_mm", "avatar_texture_psnr"}

@@ -213,46 +213,81 @@ def test_fit_recovers_synthetic_body_and_camera(synth, fitted, body):
     assert math.degrees(math.acos(np.clip((np.trace(d) - 1) / 2, -1, 1))) < 8.0
 
 
-def test_closed_form_body_terms_match_the_full_forward(body):
+def _summation_bound(n: int, magnitude: float, dtype: torch.dtype) -> float:
+    """Higham's worst-case bound on the rounding error of a sum of ``n`` terms whose absolute
+    values add up to ``magnitude``: gamma_n = n u / (1 - n u), u the unit roundoff of ``dtype``.
+    It holds whatever order a CPU's kernels add the terms in (AVX2, AVX-512, scalar)."""
+    u = torch.finfo(dtype).eps / 2
+    return n * u / (1 - n * u) * magnitude
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
+def test_closed_form_body_terms_match_the_full_forward(body, body64, dtype):
     """The fit's keypoint model and the surface phase's offset directions
     (:mod:`diffav.fit.skinning`) give what ``AnnyBody.forward`` gives, to float rounding, with
     the gradients the fit follows (a random pose and body: a wrong bone, weight or frame would be
-    off by centimetres)."""
+    off by centimetres).
+
+    The two paths add the same terms in different orders, so they agree to rounding only. The
+    bound is the worst-case rounding error of the longer sum, not a value one CPU printed: a joint
+    is a convex blend (the regressor's weights add up to 1) of up to ``nnz`` skinned vertices, each
+    a blend of 4 bone transforms of a rest position made of 1 + C blend shapes, every term at most
+    about the body's extent (~1 m) in size. In float64 that bound is ~1e-12 m, so the identity
+    itself is checked; in float32 it is ~3e-4 m (the AVX2 EPYC differed by 1.48e-5, the AVX-512
+    machine by under 2e-6), still 30 times under the centimetre a wrong bone would cost.
+    """
     from diffav.fit.skinning import KeypointModel, offset_directions, posed_vertices
     from diffav.photo.prior import PhotoSpace
 
+    body = body64 if dtype == torch.float64 else body
+    regressor = body._keypoints.regression_weights
+    nnz = int((regressor != 0).sum(1).max())
+    blend = 1 + body._anny.blendshapes.shape[0]
     g = torch.Generator().manual_seed(4)
-    pose = (torch.randn(1, body.num_joints, 3, generator=g) * 0.3).requires_grad_(True)
-    shape = torch.rand(1, body.shape_dim, generator=g).requires_grad_(True)
+    pose = (torch.randn(1, body.num_joints, 3, generator=g) * 0.3).to(dtype).requires_grad_(True)
+    shape = torch.rand(1, body.shape_dim, generator=g).to(dtype).requires_grad_(True)
     full = body(pose=pose, shape=shape).joints
+    extent = float(body(pose=pose, shape=shape).vertices.detach().abs().max())
+    # The longest sum: the regressor's vertices, each through 4 bones (a 4-term product each) and C blend shapes.
+    joint_bound = _summation_bound(nnz + 4 * 4 + blend + body.num_joints, extent, dtype)
+    vertex_bound = _summation_bound(4 * 4 + blend, extent, dtype)
+    assert joint_bound < 1e-3  # still far below the centimetres of a real break
     mine = KeypointModel(body)(pose, shape)
-    assert float((full - mine).abs().max()) < 2e-6
-    w = torch.randn(full.shape, generator=g)
+    assert float((full - mine).detach().abs().max()) < joint_bound
+    w = torch.randn(full.shape, generator=g).to(dtype)
     gp_full, gs_full = torch.autograd.grad((full * w).sum(), (pose, shape))
     gp, gs = torch.autograd.grad((mine * w).sum(), (pose, shape))
-    assert torch.allclose(gp, gp_full, atol=1e-5, rtol=1e-4) and torch.allclose(gs, gs_full, atol=1e-5, rtol=1e-4)
+
+    def close(a, b, n):  # componentwise, against the largest component (the sums mix signs)
+        return float((a - b).abs().max()) <= _summation_bound(n, float(b.abs().max()) * max(1.0, float(w.abs().max())), dtype) * 10
+
+    # Gradients: each back through the same sums, and the chain of up to num_joints bone transforms.
+    n_grad = nnz + blend + 4 * body.num_joints
+    assert close(gp, gp_full, n_grad) and close(gs, gs_full, n_grad)
 
     # One skinning for the silhouette loops: the clothed vertices exactly, the keypoints from
     # the same bone transforms, and the gradients of both.
-    off = (torch.randn(1, body.num_vertices, 3, generator=g) * 0.01).requires_grad_(True)
+    off = (torch.randn(1, body.num_vertices, 3, generator=g) * 0.01).to(dtype).requires_grad_(True)
     ref = body(pose=pose, shape=shape, offsets=off)
     v, j = KeypointModel(body).with_vertices(pose, shape, off)
-    assert float((ref.vertices - v).abs().max()) < 1e-6 and float((ref.joints - j).abs().max()) < 2e-6
+    assert float((ref.vertices - v).abs().max()) < vertex_bound and float((ref.joints - j).abs().max()) < joint_bound
     assert float((posed_vertices(body, pose, shape, off) - v).abs().max()) == 0
-    wv = torch.randn(v.shape, generator=g)
+    wv = torch.randn(v.shape, generator=g).to(dtype)
     want = torch.autograd.grad((ref.vertices * wv).sum() + (ref.joints * w).sum(), (pose, shape, off))
     got = torch.autograd.grad((v * wv).sum() + (j * w).sum(), (pose, shape, off))
-    for a, b in zip(want, got):
-        assert torch.allclose(a, b, atol=1e-4, rtol=1e-4)
+    for a, b in zip(got, want):
+        # The vertex gradients of pose and shape add up over every vertex.
+        assert close(a, b, body.num_vertices + n_grad)
 
     normals = PhotoSpace(body).rest_normals
-    off0 = torch.randn(1, body.num_vertices, 3, generator=g) * 0.01
-    d = torch.randn(body.num_vertices, generator=g) * 0.02
+    off0 = (torch.randn(1, body.num_vertices, 3, generator=g) * 0.01).to(dtype)
+    d = (torch.randn(body.num_vertices, generator=g) * 0.02).to(dtype)
     with torch.no_grad():
         p, s = pose.detach(), shape.detach()
         want = body(pose=p, shape=s, offsets=off0 + (d[:, None] * normals)[None]).vertices[0]
         got = body(pose=p, shape=s, offsets=off0).vertices[0] + d[:, None] * offset_directions(body, p, s, normals)
-    assert float((want - got).abs().max()) < 2e-6
+    # Two skinnings of the rest position and one of the offset, added: three vertex sums.
+    assert float((want - got).abs().max()) < 3 * vertex_bound
 
 
 def test_partial_maps_never_take_background(synth, fitted, body):
