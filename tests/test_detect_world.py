@@ -32,7 +32,11 @@ def _idx(name: str) -> int:
 
 
 def test_landmark_names_are_mediapipes_order():
-    from diffav.photo.detect import MEDIAPIPE_LANDMARK_NAMES, MEDIAPIPE_TO_KEYPOINTS, _pose_solution
+    from diffav.photo.detect import (
+        MEDIAPIPE_LANDMARK_NAMES,
+        MEDIAPIPE_TO_KEYPOINTS,
+        _pose_solution,
+    )
     from diffav.photo.inputs import KEYPOINT_NAMES
 
     pose = _pose_solution("the test")

@@ -34,6 +34,7 @@ from diffav.body.base import (
     batch_size_of,
 )
 from diffav.core.geometry import Z_UP_TO_Y_UP
+from diffav.core.native_output import quiet_native_output
 
 log = logging.getLogger(__name__)
 
@@ -240,26 +241,11 @@ def _load_anny(dtype: torch.dtype):
     return model, keypoints
 
 
-@contextlib.contextmanager
 def _quiet_native_output():
-    if os.environ.get("DIFFAV_VERBOSE"):
-        yield
-        return
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = [os.dup(1), os.dup(2)]
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        os.dup2(devnull, 2)
-        yield
-    finally:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os.dup2(saved[0], 1)
-        os.dup2(saved[1], 2)
-        for fd in (*saved, devnull):
-            os.close(fd)
+    """Hold back everything written to fds 1 and 2 while inside (warp's banner, its CUDA-driver
+    notice, kernel-compile lines): :func:`diffav.core.native_output.quiet_native_output`, whose
+    one process-wide capture is safe beside MediaPipe's on another thread."""
+    return quiet_native_output()
 
 
 class AnnyBody(BodyModel):

@@ -12,11 +12,14 @@ and its foot-index landmarks for the big toes (no small toes).
 from __future__ import annotations
 
 import importlib
+import re
 import sys
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
+from diffav.core.native_output import quiet_native_output
 from diffav.errors import require
 
 # MediaPipe landmark index of each of KEYPOINT_NAMES (-1: MediaPipe has none).
@@ -38,6 +41,28 @@ MEDIAPIPE_LANDMARK_NAMES: tuple[str, ...] = (
 # facing the camera).
 WORLD_FRAME = ("MediaPipe Pose world landmarks: metres, origin midway between the hips; x to the image's right, "
                "y down, z away from the camera (smaller z: nearer); scale and depth are the model's estimate")
+
+
+# What MediaPipe 0.10.14 writes to stderr from native code on every detection: TFLite's delegate
+# notice, absl's "before InitializeLog" notice, and absl info/warning lines (``W0000 00:00:...
+# inference_feedback_manager.cc:114] Feedback manager requires ...``). Its errors (E, F) stay.
+_MEDIAPIPE_NOISE = re.compile(
+    r"INFO: (Created|Initialized) TensorFlow Lite"
+    r"|WARNING: All log messages before absl::InitializeLog\(\) is called are written to STDERR"
+    r"|[IW]\d{4} [\d:.]+ +\d+ [\w./-]+:\d+\] "
+)
+
+
+def _mediapipe_noise(line: str) -> bool:
+    return _MEDIAPIPE_NOISE.match(line) is not None
+
+
+def _ignore_protobuf_deprecation() -> None:
+    """protobuf 4 warns on every detection that MediaPipe calls its deprecated
+    ``SymbolDatabase.GetPrototype()``: that one warning, and only it, is ignored (re-added on
+    each call: ``warnings.catch_warnings`` blocks, pytest's among them, reset the filters)."""
+    warnings.filterwarnings("ignore", message=r"SymbolDatabase\.GetPrototype\(\) is deprecated", category=UserWarning,
+                            module=r"google\.protobuf\.symbol_database")
 
 
 @dataclass
@@ -155,8 +180,10 @@ def detect_person(srgb8: np.ndarray, need: str = "a person mask and keypoints", 
     mp_pose = _pose_solution(f"finding {need} in a photo (or give --mask and --keypoints)")
     img = np.ascontiguousarray(srgb8[..., :3], np.uint8)
     h, w = img.shape[:2]
-    with mp_pose.Pose(static_image_mode=True, model_complexity=1, enable_segmentation=mask,
-                      min_detection_confidence=0.3) as pose:
+    _ignore_protobuf_deprecation()
+    # MediaPipe's graph threads write their notices to fd 2 from its start to its close.
+    with quiet_native_output(_mediapipe_noise, streams=(2,)), \
+            mp_pose.Pose(static_image_mode=True, model_complexity=1, enable_segmentation=mask, min_detection_confidence=0.3) as pose:
         res = pose.process(img)
     kp = np.zeros((len(MEDIAPIPE_TO_KEYPOINTS), 3), np.float32)
     prob = np.zeros((h, w), np.float32)
