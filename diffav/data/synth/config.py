@@ -18,6 +18,11 @@ UPPER_TYPES = ("tshirt", "longsleeve", "sleeveless", "jacket")
 LOWER_TYPES = ("shorts", "three_quarter", "trousers")
 HAIR_LENGTHS = ("buzz", "short", "medium", "long")
 PATTERNS = ("solid", "stripes", "checks", "dots", "noise", "blocks")
+# The cases the photo job gets wrong today (issue 26), each a knob ``<case>_prob`` of
+# :class:`SynthConfig`; the photo-only ones change the photo of the subject, never its texture.
+CASES = ("open_jacket", "front_print", "round_pattern", "long_hair", "hood", "hand_front", "held_object", "crop")
+PHOTO_ONLY_CASES = ("held_object", "crop")
+CROP_LEVELS = ("knees", "mid_thigh", "waist")
 
 
 @dataclass
@@ -45,6 +50,25 @@ class SynthConfig:
         jitter: tangential jitter of scan vertices, as a fraction of the local edge length.
         scan_noise: normal noise of scan vertices (scanner noise), metres.
         hair_length_probs: weights of :data:`HAIR_LENGTHS`.
+
+    The cases of :data:`CASES` (see :mod:`diffav.data.synth.cases`), each drawn with its own
+    probability from a stream of its own, so that the default (all 0) draws exactly the subjects
+    it always drew:
+
+    Attributes:
+        open_jacket_prob: an open jacket (blazer, suit, zip hoodie, denim) over a light shirt.
+        tie_prob: given an open jacket of that case, a tie on the shirt.
+        front_print_prob: a large print or logo on the front of a plain top (the back stays plain).
+        round_pattern_prob: bands or checks on the top that run round the body (and, a third of
+            the time, on the bottoms too).
+        long_hair_prob: long hair falling over the upper back.
+        hood_prob: a hood lying on the upper back (of the jacket when there is one).
+        hand_front_prob: a hand held in front of the torso (a pose).
+        held_object_prob: the share of the hand-in-front subjects with an object in the hand (a cup, a phone, a book, a
+            bottle): in the photo only, not in the texture.
+        crop_prob: the photo cut off by its bottom edge at one of :data:`CROP_LEVELS` (a framing
+            of the photo, not of the subject).
+        crop_level_probs: weights of :data:`CROP_LEVELS`.
     """
 
     age: tuple[float, float] = (0.62, 0.98)
@@ -68,6 +92,16 @@ class SynthConfig:
     jitter: float = 0.15
     scan_noise: float = 0.0003
     hair_length_probs: tuple[float, ...] = (0.15, 0.4, 0.3, 0.15)
+    open_jacket_prob: float = 0.0
+    tie_prob: float = 0.6
+    front_print_prob: float = 0.0
+    round_pattern_prob: float = 0.0
+    long_hair_prob: float = 0.0
+    hood_prob: float = 0.0
+    hand_front_prob: float = 0.0
+    held_object_prob: float = 0.6
+    crop_prob: float = 0.0
+    crop_level_probs: tuple[float, ...] = (1.0, 1.0, 1.0)
 
     def __post_init__(self):
         for name in ("upper_probs", "lower_probs", "pattern_probs", "hair_length_probs"):
@@ -76,8 +110,13 @@ class SynthConfig:
                  "hair_length_probs": HAIR_LENGTHS}[name]
             if len(probs) != len(n) or min(probs) < 0 or sum(probs) <= 0:
                 raise InputError(f"synth config: {name} needs {len(n)} non-negative weights, got {probs}")
-        if not 0 <= self.hard_pose_prob <= 1:
-            raise InputError(f"synth config: hard_pose_prob must be in [0, 1], got {self.hard_pose_prob}")
+        for name in ("hard_pose_prob", "tie_prob", "held_object_prob", *(f"{c}_prob" for c in CASES)):
+            value = getattr(self, name)
+            if not 0 <= value <= 1:
+                raise InputError(f"synth config: {name} must be in [0, 1], got {value}")
+        p = self.crop_level_probs
+        if len(p) != len(CROP_LEVELS) or min(p) < 0 or sum(p) <= 0:
+            raise InputError(f"synth config: crop_level_probs needs {len(CROP_LEVELS)} non-negative weights, got {p}")
 
 
 PRESETS: dict[str, SynthConfig] = {
@@ -90,7 +129,38 @@ PRESETS: dict[str, SynthConfig] = {
         wrinkle=(0.002, 0.008),
         pattern_probs=(0.2, 0.22, 0.16, 0.14, 0.16, 0.12),
     ),
+    # What `diffav avatar` gets from users and gets wrong today (issue 26): the default bodies and
+    # outfits with the failing cases mixed in, about one subject in six or seven for each.
+    "product": SynthConfig(
+        hard_pose_prob=0.25,
+        open_jacket_prob=0.15,
+        front_print_prob=0.2,
+        round_pattern_prob=0.15,
+        long_hair_prob=0.15,
+        hood_prob=0.1,
+        hand_front_prob=0.15,
+        crop_prob=0.3,
+    ),
 }
+
+
+def with_cases(cfg: SynthConfig, *cases: str, off: bool = False) -> SynthConfig:
+    """A copy of ``cfg`` with each case of ``cases`` forced on (probability 1; ``held_object``
+    and ``tie`` also force what they need: a hand in front, an open jacket), or off."""
+    p = 0.0 if off else 1.0
+    changes: dict = {}
+    for case in cases:
+        if case == "tie":
+            changes["tie_prob"] = p
+            if not off:
+                changes["open_jacket_prob"] = 1.0
+            continue
+        if case not in CASES:
+            raise InputError(f"unknown synth case {case!r}; choose one of {', '.join((*CASES, 'tie'))}")
+        changes[f"{case}_prob"] = p
+        if case == "held_object" and not off:
+            changes["hand_front_prob"] = 1.0
+    return dataclasses.replace(cfg, **changes)
 
 
 def get_preset(name: str) -> SynthConfig:

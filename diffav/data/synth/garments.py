@@ -312,6 +312,39 @@ def _jacket_cover(geom: RestGeometry, sp: SurfacePoints, spec: dict, arm_t: np.n
     return cover & ~(front & (np.abs(p[:, 0]) < half))
 
 
+def hood_mask(geom: RestGeometry, sp: SurfacePoints, hood: dict) -> np.ndarray:
+    """(N,) bool points a hood lying down covers: the back of the neck below the ears and a
+    rounded flap on the upper back, ``hood["depth"]`` of the torso length below the shoulders and
+    ``hood["width"]`` (metres, average body) to either side of the spine. Behind the neck's
+    centre only, so it never reaches the front."""
+    p = sp.points
+    ts, tl = geom.torso_scale, geom.torso_length
+    h, az = head_coordinates(geom, p)
+    behind = (p[:, 2] < geom.neck[2] - 0.01 * ts) & (sp.normals[:, 2] < 0.2)
+    nape = _in_parts(geom, sp, "head") & (h < -0.01) & (np.abs(az) > 1.9) & ~(geom.interior[sp.faces] | geom.eyes[sp.faces])
+    top = geom.shoulder_y + 0.1 * ts
+    end_y = geom.shoulder_y - hood["depth"] * tl
+    rel = np.clip((top - p[:, 1]) / max(top - end_y, 1e-6), 0, 1)
+    width = hood["width"] * ts * (0.8 + 0.4 * np.sqrt(rel))
+    xw = np.clip(np.abs(p[:, 0]) / width, 0, 1)
+    flap = _in_parts(geom, sp, "torso") & (p[:, 1] > end_y + 0.5 * (top - end_y) * xw**3) & (xw < 1)
+    return behind & (nape | flap)
+
+
+def tie_mask(geom: RestGeometry, sp: SurfacePoints, tie: dict) -> np.ndarray:
+    """(N,) coverage in [0, 1] of a tie on the front of the shirt: a knot below the collar, a
+    blade widening down the midline to ``tie["length"]`` of the torso length, a pointed tip."""
+    p = sp.points
+    ts, tl = geom.torso_scale, geom.torso_length
+    top = geom.shoulder_y + 0.03 * ts
+    t = (top - p[:, 1]) / max(tie["length"] * tl, 1e-6)  # 0 at the knot, 1 at the tip
+    half = tie["width"] * ts * np.where(t < 0.08, 0.55, 0.45 + 0.55 * np.clip((t - 0.08) / 0.6, 0, 1))
+    tip = 1.0 - 0.18 * np.abs(p[:, 0]) / np.maximum(half, 1e-6)  # the point: shorter at the edges
+    inside = (np.abs(p[:, 0]) < half) & (t > 0) & (t < tip)
+    front = (p[:, 2] > geom.neck[2]) & (sp.normals[:, 2] > 0.3)
+    return (inside & front).astype(np.float64)
+
+
 def garment_layers(geom: RestGeometry, outfit: dict, sp: SurfacePoints) -> np.ndarray:
     """(N,) uint8 outermost layer (index into :data:`LAYERS`) at each surface point.
 
@@ -349,6 +382,9 @@ def garment_layers(geom: RestGeometry, outfit: dict, sp: SurfacePoints) -> np.nd
     layer[_upper_cover(geom, sp, upper, hem_y, arm_t)] = LAYERS.index("shirt")
     if outfit.get("jacket"):
         layer[_jacket_cover(geom, sp, outfit["jacket"], arm_t)] = LAYERS.index("jacket")
+    hood = outfit.get("hood")
+    if hood:
+        layer[hood_mask(geom, sp, hood)] = LAYERS.index(hood["on"])
 
     hair = outfit["hair"]
     if hair["length"] != "none":

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from diffav.data.synth.cases import apply_cases, case_streams, draw_flags
 from diffav.data.synth.config import SynthConfig, get_preset
 from diffav.data.synth.garments import (
     LAYER_LABEL,
@@ -26,7 +27,12 @@ from diffav.data.synth.garments import (
 from diffav.data.synth.geometry import ScanMesh, build_scan, clothing_offsets
 from diffav.data.synth.outfit import sample_outfit
 from diffav.data.synth.patterns import paint_texture
-from diffav.data.synth.subject import hands_clear, sample_phenotype, sample_pose
+from diffav.data.synth.subject import (
+    hand_front_arm,
+    hands_clear,
+    sample_phenotype,
+    sample_pose,
+)
 
 # Gutter texels filled around UV islands in the textures, so bilinear lookups at island borders
 # (and the downsized gt_texture) don't read black.
@@ -75,7 +81,11 @@ def subject_name(index: int) -> str:
 
 
 def subject_rngs(seed: int, index: int) -> dict[str, np.random.Generator]:
-    """Independent generators for the parts of subject ``index``: body, pose, outfit, scan."""
+    """Independent generators for the parts of subject ``index``: body, pose, outfit, scan.
+
+    (The cases of :mod:`diffav.data.synth.cases` draw from a fifth child of the same sequence;
+    ``SeedSequence.spawn`` numbers its children, so these four are the same either way.)
+    """
     children = np.random.SeedSequence([int(seed), int(index)]).spawn(4)
     return {k: np.random.default_rng(s) for k, s in zip(("body", "pose", "outfit", "scan"), children)}
 
@@ -110,13 +120,25 @@ def generate_subject(body, seed: int, index: int, cfg: SynthConfig, uv_res: int 
     geom = rest_geometry(body, shape_t)
     # Redraw (a few times) poses that put a hand into the head or the torso.
     parts = body.part_labels.cpu().numpy()
+    flags, case_rngs = case_streams(seed, index)
+    on = draw_flags(flags, cfg)
+    front = None
+    if "hand_front" in on:
+        front = np.random.default_rng(case_rngs["hand_front"].integers(2**31))
+        sides = [str(case_rngs["hand_front"].choice(["L", "R"]))]
+        if case_rngs["hand_front"].random() < 0.25:
+            sides = ["L", "R"]
     for _ in range(_POSE_TRIES):
-        pose, kind = sample_pose(rngs["pose"], cfg, body.bone_names, geom.joints)
+        override = {sd: hand_front_arm(front, sd) for sd in sides} if front is not None else None
+        pose, kind = sample_pose(rngs["pose"], cfg, body.bone_names, geom.joints, override)
         with torch.no_grad():
             v = body(pose=torch.from_numpy(pose)[None].to(body.dtype), shape=shape_t).vertices[0].cpu().numpy()
-        if hands_clear(v, parts, body.part_names):
+        # A hand in front of the torso comes closer to it than an ordinary pose's.
+        if hands_clear(v, parts, body.part_names, 0.02 if front is not None else 0.03):
             break
-    outfit = sample_outfit(rngs["outfit"], cfg, phen["age"])
+    outfit = apply_cases(sample_outfit(rngs["outfit"], cfg, phen["age"]), on, case_rngs, cfg)
+    if front is not None:
+        outfit["cases"]["hand_front"] = {"sides": sides}
 
     layout = garment_layout(geom, outfit)
     offsets = clothing_offsets(geom, layout, outfit, cfg)

@@ -88,6 +88,18 @@ def clothing_offsets(geom: RestGeometry, layout: GarmentLayout, outfit: dict, cf
     mag = wt @ thick
     mag += (w * hang) @ loose * np.clip(sway, 0, 1)
     mag += (w @ wrinkle) * folds
+    hood = outfit.get("hood")
+    if hood:
+        # The hood's bulk: its thickness on the vertices round the faces it covers.
+        from diffav.data.synth.garments import SurfacePoints, hood_mask
+
+        on = hood_mask(geom, SurfacePoints.of_faces(geom), hood).astype(np.float64)
+        share = np.zeros(nv)
+        count = np.zeros(nv)
+        for k in range(3):
+            np.add.at(share, geom.faces[:, k], on)
+            np.add.at(count, geom.faces[:, k], 1.0)
+        mag += hood["thickness"] * share / np.maximum(count, 1.0)
     mag = smooth_vertex_values(mag, geom.faces, cfg.border_smoothing)
     # Eyes, mouth and the sockets never move (their vertices may border the face skin).
     still = np.zeros(nv, bool)

@@ -16,7 +16,14 @@ import functools
 
 import numpy as np
 
-from diffav.data.synth.garments import LAYERS, RestGeometry, SurfacePoints, smoothstep
+from diffav.data.synth.garments import (
+    LAYERS,
+    RestGeometry,
+    SurfacePoints,
+    hood_mask,
+    smoothstep,
+    tie_mask,
+)
 
 # Half-width and half-depth of the sections the "around" coordinate is measured on, metres
 # (Anny's average body; scaled with the shoulder width).
@@ -230,6 +237,34 @@ def chest_print_mask(spec: dict, geom: RestGeometry, sp: SurfacePoints, texel: f
     return np.where(front, 1 - _soft_step(sd * size, 0.0, texel * 1.5), 0.0)
 
 
+def paint_tie(tie: dict, sp: SurfacePoints) -> np.ndarray:
+    """(N, 3) a tie's colour, with diagonal stripes when it has a ``stripe`` colour."""
+    base = np.broadcast_to(np.asarray(tie["color"], np.float64), (len(sp.points), 3))
+    if "stripe" not in tie:
+        return base
+    w = (sp.points[:, 0] + sp.points[:, 1]) / 0.02
+    return _mix(base, tie["stripe"], (w - np.floor(w) > 0.7).astype(np.float64))
+
+
+def paint_hood(hood: dict, geom: RestGeometry, sp: SurfacePoints, texel: float, col: np.ndarray) -> np.ndarray:
+    """(N, 3) the garment colours ``col`` with the hood's on it: its fabric, and its lining
+    showing as a band along its edge."""
+    inside = hood_mask(geom, sp, hood)
+    if not inside.any():
+        return col
+    # The band: hood points within a couple of centimetres of a point outside it (its rim).
+    from scipy.spatial import cKDTree
+
+    out = col.copy()
+    rim = np.zeros(len(inside), bool)
+    if (~inside).any():
+        d, _ = cKDTree(sp.points[~inside]).query(sp.points[inside], distance_upper_bound=0.02 * geom.torso_scale)
+        rim[np.flatnonzero(inside)[np.isfinite(d)]] = True
+    out[inside] = _mix(np.broadcast_to(np.asarray(hood["color"], np.float64), (int(inside.sum()), 3)), col[inside], 0.25)
+    out[rim] = np.asarray(hood["edge"], np.float64)
+    return np.clip(out, 0, 1)
+
+
 # ----------------------------------------------------------------------- skin, face, hair
 
 
@@ -349,6 +384,14 @@ def paint_texture(geom: RestGeometry, outfit: dict, raster, layers: np.ndarray, 
             logo = spec.get("chest_print")
             if logo:
                 col = _mix(col, logo["color"], chest_print_mask(logo, geom, sub, texel))
+            for layer in spec.get("front_print") or ():
+                col = _mix(col, layer["color"], chest_print_mask(layer, geom, sub, texel))
+            tie = spec.get("tie")
+            if tie:
+                col = _mix(col, paint_tie(tie, sub), tie_mask(geom, sub, tie))
+            hood = outfit.get("hood")
+            if hood and hood["on"] == name:
+                col = paint_hood(hood, geom, sub, texel, col)
             colors[sel] = col
     out = np.zeros((h, w, 3))
     out[raster.mask] = colors

@@ -50,13 +50,33 @@ def _arm(pb: PoseBuilder, side: str, down: float, forward: float, elbow: float, 
     pb.rotate(f"lowerarm01.{side}", hinge, s * elbow)
 
 
-def sample_pose(rng: np.random.Generator, cfg: SynthConfig, bone_names, joints) -> tuple[np.ndarray, str]:
+def hand_front_arm(rng: np.random.Generator, side: str) -> dict:
+    """Arm parameters (see :func:`_arm`) that hold the hand of ``side`` ("L" or "R") in front of
+    the torso, about chest or belly height and 10-20 cm in front of it: the upper arm a little
+    forward, the elbow bent 70-110 degrees, the upper arm turned inwards so that the forearm
+    crosses towards the midline."""
+    # _arm's elbow hinge is not mirrored between the sides (its sign for the right arm bends it
+    # backwards); the ordinary poses' small bends keep it, the right hand's mirror image of the
+    # left one's pose needs the opposite sign.
+    elbow = float(rng.uniform(1.25, 1.9))
+    return {
+        "down": float(rng.uniform(0.8, 1.0)),
+        "forward": float(rng.uniform(0.25, 0.6)),
+        "elbow": elbow if side == "L" else -elbow,
+        "twist": float(rng.uniform(0.3, 0.9)),
+    }
+
+
+def sample_pose(rng: np.random.Generator, cfg: SynthConfig, bone_names, joints, arms_override: dict | None = None) -> tuple[np.ndarray, str]:
     """A standing pose with small random articulation, arms clear of the torso.
 
     Args:
         rng: the subject's generator.
         bone_names: ``AnnyBody.bone_names`` (J = 104).
         joints: {COCO keypoint name: (3,) rest position} of the subject's body.
+        arms_override: {"L" or "R": arm parameters} that replace the drawn ones (a hand held in
+            front, :func:`hand_front_arm`); every draw of ``rng`` is made all the same, so the
+            rest of the pose is the one drawn without it.
 
     Returns:
         pose (J, 3) float32 axis-angle (Anny's local-ref), and its kind: ``"standing"`` or one of
@@ -84,6 +104,7 @@ def sample_pose(rng: np.random.Generator, cfg: SynthConfig, bone_names, joints) 
         arms[side]["down"] = rng.uniform(-0.7, 0.1)  # up to 40 degrees above horizontal
         arms[side]["forward"] = rng.uniform(-0.1, 0.6)
         arms[side]["elbow"] = rng.uniform(0.0, 0.8)
+    arms.update(arms_override or {})
     for side in ("L", "R"):
         _arm(pb, side, **arms[side])
 
