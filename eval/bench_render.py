@@ -40,23 +40,41 @@ def machine() -> str:
 HEAD = "# diffav benchmarks\n\nRows are appended by the scripts in `eval/`. Each section is one run on one machine; compare numbers only within a section.\n"
 
 
+def code_version() -> str:
+    """``commit abc1234`` of this checkout (``, with uncommitted changes`` when dirty), or
+    ``commit not recorded`` outside git: the summary of BENCHMARKS.md reads it."""
+    import subprocess
+
+    try:
+        sha = subprocess.run(["git", "rev-parse", "--short=7", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "commit not recorded"
+    return f"commit {sha}" + (", with uncommitted changes" if dirty else "")
+
+
 def section_text(title: str, notes: list[str], rows) -> str:
     """A BENCHMARKS.md section: ``## title (date)``, one paragraph per note (the machine line
-    first), and the table of (benchmark, configuration, result, target, met) rows."""
+    first), the code it ran (:func:`code_version`), and the table of (benchmark, configuration,
+    result, target, met) rows."""
     stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
-    md = [f"\n## {title}, {stamp}\n", *(f"{n}\n" for n in notes), "| benchmark | configuration | result | target | met |", "|---|---|---|---|---|"]
+    md = [f"\n## {title}, {stamp}\n", *(f"{n}\n" for n in notes), f"Code: {code_version()}.\n",
+          "| benchmark | configuration | result | target | met |", "|---|---|---|---|---|"]
     md += [f"| {' | '.join(str(x) for x in r)} |" for r in rows]
     return "\n".join(md) + "\n"
 
 
 def append_section(path: str | Path, text: str) -> Path:
-    """Append a :func:`section_text` to ``path`` (created with :data:`HEAD`), atomically."""
+    """Append a :func:`section_text` to ``path`` (created with :data:`HEAD`) and regenerate its
+    summary (:mod:`bench_summary`), atomically."""
     sys.path.insert(0, str(ROOT))
     from diffav.io.atomic import write_bytes
 
+    from bench_summary import with_summary
+
     path = Path(path)
     old = path.read_text() if path.exists() else HEAD
-    write_bytes(path, (old.rstrip("\n") + "\n" + text).encode())
+    write_bytes(path, with_summary(old.rstrip("\n") + "\n" + text).encode())
     print(f"wrote {path}")
     return path
 
