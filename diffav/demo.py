@@ -51,6 +51,16 @@ import numpy as np
 
 from diffav.errors import InputError
 
+# The novel-view protocol lives in the library (diffav.photo.views), where the benchmarks share it.
+from diffav.photo.views import (  # noqa: F401
+    HIPS,
+    NOVEL_BACKGROUND,
+    axis_rotation,
+    turned_camera,
+    turned_views,
+    uv_metrics,
+)
+
 STAGES = ("subject", "photo", "inputs", "avatar", "truth views", "report")
 MODES = {False: "as a user", True: "oracle"}
 # What each metric group measures, written into report.json next to the numbers.
@@ -59,9 +69,6 @@ PHOTO_VIEW_NOTE = ("the avatar against its own photo, from its fitted camera: th
 TRUTH_NOTE = ("the avatar against the ground-truth subject from the photo camera turned by each yaw about the true vertical: "
               "the true camera about the true body's hip centre, the fitted camera about the fitted body's (so the size-depth "
               "ambiguity of one photo does not count); both under the same even light, compared inside the truth's mask")
-# Even light for both sides of the novel views, and the backdrop a missed person pixel shows.
-NOVEL_BACKGROUND = (0.8, 0.8, 0.8)
-HIPS = ("left_hip", "right_hip")
 
 
 @dataclass
@@ -277,25 +284,6 @@ def write_inputs(out: Path, body, subj, photo: Photo, cfg: DemoSettings) -> tupl
     return given, files
 
 
-def axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
-    """(3, 3) rotation by ``angle`` radians about the unit ``axis`` (right-handed, Rodrigues)."""
-    a = np.asarray(axis, np.float64) / np.linalg.norm(axis)
-    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * (k @ k)
-
-
-def turned_camera(camera, pivot: np.ndarray, axis: np.ndarray, yaw_deg: float, name: str = ""):
-    """``camera`` moved ``yaw_deg`` degrees around ``pivot`` about ``axis``, both in the camera's
-    own coordinates (OpenCV), the sense :func:`~diffav.render.camera.orbit_camera`'s yaw turns
-    for an upward axis. The scene, seen from the new camera, is the scene turned the other way
-    about the pivot: x' = Q (x - p) + p with Q the rotation by -yaw, so R' = Q R, t' = Q (t - p) + p."""
-    from diffav.render.camera import Camera
-
-    Q = axis_rotation(axis, -math.radians(yaw_deg))
-    p = np.asarray(pivot, np.float64)
-    return Camera(camera.K, Q @ camera.R, Q @ (camera.t - p) + p, camera.width, camera.height, name)
-
-
 def truth_views(body, subj, scan_mesh, photo: Photo, result, cfg: DemoSettings) -> tuple[list[dict], dict]:
     """The demo's :func:`turned_views`: the subject's scan from its photo camera, the avatar from
     its fitted camera, turned by each of ``cfg.novel_yaws``."""
@@ -303,80 +291,7 @@ def truth_views(body, subj, scan_mesh, photo: Photo, result, cfg: DemoSettings) 
                         cfg.turntable_res, cfg.spp)
 
 
-def turned_views(scan_mesh, true_camera, true_joints_world: np.ndarray, fit, avatar, yaws, res: int, spp: int) -> tuple[list[dict], dict]:
-    """The ground-truth scan and the avatar from the photo camera turned by each yaw (see the
-    module docstring for how the two cameras are turned), under the same even light.
-
-    Args:
-        scan_mesh: the true subject's textured RenderMesh; true_camera: the photo's true camera.
-        true_joints_world: (J, 3) the true body's joints (world frame), for the pivot.
-        fit: the job's body fit (its camera and joints); avatar: the job's avatar.
-        yaws: degrees, relative to the photo; res, spp: size and samples of each view.
-
-    Returns:
-        per yaw: {"camera": "yaw_<deg>", "metrics": PSNR, SSIM, MAE and pixels inside the truth's
-        mask, and the silhouette IoU, "truth", "avatar": (T, T, 3) sRGB}; and the two pivots'
-        depths from their cameras (metres) with their ratio, fitted over true.
-    """
-    from diffav.avatar.assemble import avatar_render_mesh
-    from diffav.avatar.rerender import compare_images
-    from diffav.photo.flat import FlatView
-    from diffav.photo.inputs import KEYPOINT_NAMES
-
-    hips = [KEYPOINT_NAMES.index(n) for n in HIPS]
-    true_cam = true_camera.resized(res, res)
-    fit_cam = fit.camera.resized(res, res)
-    fit_cam.K[1, 1] = fit_cam.K[0, 0]  # rounding the size leaves fx, fy a hair apart
-    # The true vertical, as the photo camera sees it, serves both: the fit's own world frame may
-    # lean a little against the truth's, and the views must turn the same way about the photo.
-    axis = true_camera.R @ np.array([0.0, 1.0, 0.0])
-    true_pivot = true_camera.R @ np.asarray(true_joints_world, np.float64)[hips].mean(0) + true_camera.t
-    fit_pivot = fit.camera.R @ fit.joints[hips].astype(np.float64).mean(0) + fit.camera.t
-    mesh, _ = avatar_render_mesh(avatar)
-    truth = FlatView([scan_mesh], true_cam, NOVEL_BACKGROUND, spp)
-    ours = FlatView([mesh], fit_cam, NOVEL_BACKGROUND, spp)
-    rows = []
-    for i, dy in enumerate(yaws):
-        name = f"yaw_{dy:g}"
-        t_img, t_surf = truth.render(turned_camera(true_cam, true_pivot, axis, dy, name), seed=i, surface=True)
-        a_img, a_surf = ours.render(turned_camera(fit_cam, fit_pivot, axis, dy, name), seed=i, surface=True)
-        iou = float((t_surf.mask & a_surf.mask).sum()) / max(float((t_surf.mask | a_surf.mask).sum()), 1.0)
-        rows.append({"camera": name, "metrics": {**compare_images(a_img, t_img, t_surf.mask), "silhouette_iou": iou},
-                     "truth": t_img, "avatar": a_img})
-    depth = {"true": float(true_pivot[2]), "fitted": float(fit_pivot[2])}
-    return rows, {"hip_depth_m": depth, "depth_ratio": depth["fitted"] / depth["true"]}
-
-
 # ------------------------------------------------------------------------------ report
-
-
-def uv_metrics(completion, subj, layout: np.ndarray, avatar_texture: np.ndarray | None = None) -> dict:
-    """The completed maps against the subject's ground truth, on the layout's texels at the
-    models' resolution R: texture PSNR (sRGB) and SSIM, segmentation accuracy, displacement
-    mean absolute error (millimetres); and, when given, the avatar's own texture ((T, T, 3)
-    sRGB: the completion with the photo's colours on the texels it saw) taken down to R."""
-    import cv2
-
-    from diffav.avatar.rerender import compare_images
-    from diffav.completion.model import numpy_hwc
-
-    r = layout.shape[0]
-    gt_tex = cv2.resize(subj.gt_texture, (r, r), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
-    gt_seg = cv2.resize(subj.segmentation.astype(np.uint8), (r, r), interpolation=cv2.INTER_NEAREST).astype(np.int64)
-    gt_disp = cv2.resize(subj.displacement.astype(np.float32), (r, r), interpolation=cv2.INTER_LINEAR)
-    tex = compare_images(numpy_hwc(completion.texture), gt_tex, layout)
-    seg = completion.segmentation.cpu().numpy()
-    disp = numpy_hwc(completion.displacement)
-    out = {
-        "texture_psnr": tex["psnr"], "texture_ssim": tex["ssim"],
-        "segmentation_accuracy": float(np.mean(seg[layout] == gt_seg[layout])),
-        "displacement_mae_mm": float(np.mean(np.abs(disp[layout] - gt_disp[layout]))) * 1000.0,
-        "texels": int(layout.sum()),
-    }
-    if avatar_texture is not None:
-        own = compare_images(cv2.resize(np.asarray(avatar_texture, np.float32), (r, r), interpolation=cv2.INTER_AREA), gt_tex, layout)
-        out.update({"avatar_texture_psnr": own["psnr"], "avatar_texture_ssim": own["ssim"]})
-    return out
 
 
 def _mean(rows: list[dict], key: str) -> float:
