@@ -7,9 +7,9 @@ STAMP := $(VENV)/.diffav-installed
 COMPILED := $(VENV)/.diffav-compiled
 OUT ?= demo_out
 
-.PHONY: demo test bench setup llvm clean anny-cache
+.PHONY: demo test bench setup llvm clean anny-cache node-tools
 
-setup: llvm $(STAMP) $(COMPILED) anny-cache
+setup: llvm $(STAMP) $(COMPILED) anny-cache node-tools
 
 # Dr.Jit 1.5 aborts with Debian's default LLVM 15 on AVX-512 CPUs; install libllvm19 when no
 # LLVM >= 16 is present. DRJIT_LIBLLVM_PATH, when set, wins and nothing is installed.
@@ -41,6 +41,10 @@ ANNY_CACHE := $(or $(ANNY_CACHE_DIR),$(HOME)/.cache/anny)
 anny-cache: $(STAMP)
 	@ls $(ANNY_CACHE)/v*/build_compact_model_data_*.safetensors >/dev/null 2>&1 \
 	  || $(PY) tools/build_anny_cache.py
+
+# The Khronos glTF validator (npm, pinned by tools/node/package-lock.json) for the export tests.
+node-tools:
+	@bash tools/ensure_node_tools.sh
 
 demo: setup
 	$(VENV)/bin/diffav demo --out $(OUT)

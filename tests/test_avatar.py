@@ -135,7 +135,9 @@ def test_glb_reloads_with_the_same_vertices_and_texture(avatar, tmp_path):
         assert len(geom.vertices) == len(mesh.vertices) and len(geom.faces) == len(avatar.faces)
         assert geom.visual.material.baseColorTexture.size == (256, 256)
     geom = next(iter(trimesh.load(path, process=False).geometry.values()))
-    np.testing.assert_allclose(geom.vertices, mesh.vertices, atol=1e-6)
+    # trimesh ignores the skin: it sees the bind mesh, the clothed rest pose (tests/test_export_gltf.py
+    # checks the skinned pose).
+    np.testing.assert_allclose(geom.vertices, avatar.rest_vertices[split.vertex_index], atol=1e-6)
     np.testing.assert_allclose(geom.visual.uv, mesh.uv, atol=1e-6)
     np.testing.assert_array_equal(np.asarray(geom.visual.material.baseColorTexture.convert("RGB")), avatar.texture8)
     (loaded,) = load_meshes(path)

@@ -49,15 +49,19 @@ def blender_euler_xyz(e) -> np.ndarray:
     return Rz @ Ry @ Rx
 
 
-def mpfb_pose(body, bone_rotations: dict, shape=None) -> np.ndarray:
+def mpfb_pose(body, bone_rotations: dict, shape=None, bones: torch.Tensor | None = None) -> np.ndarray:
     """(J, 3) Anny pose from an MPFB2 pose's ``bone_rotations`` (Blender Euler XYZ in each bone's
     own rest frame, radians; see :func:`blender_euler_xyz`): each becomes B R B^T in Anny's
-    world-aligned "local-ref" axes, B the bone's rest orientation for ``shape``."""
+    world-aligned "local-ref" axes, B the bone's rest orientation for ``shape``.
+
+    ``bones``: (J, 3, 3) float64 those rest orientations when the caller has them already (a
+    walk cycle converts a pose per frame; Anny's rest model is most of the cost of one)."""
     import roma
 
-    phen = torch.as_tensor(shape if shape is not None else body.default_shape(1)[0], dtype=body.dtype).reshape(1, -1)
-    with torch.no_grad():
-        bones = body.rest_model(phen)["rest_bone_poses"][0, :, :3, :3].double()
+    if bones is None:
+        phen = torch.as_tensor(shape if shape is not None else body.default_shape(1)[0], dtype=body.dtype).reshape(1, -1)
+        with torch.no_grad():
+            bones = body.rest_model(phen)["rest_bone_poses"][0, :, :3, :3].double()
     index = {n: i for i, n in enumerate(body.bone_names)}
     pose = np.zeros((body.num_joints, 3), np.float32)
     for name, euler in bone_rotations.items():

@@ -416,11 +416,12 @@ def walk_cycle_frames(body, frames: int = 16, shape=None, base_pose=None, cycle:
 
     base_D = rotmat(base)
     fk_names = [b for b in FK_BONES if (b, "rotation_euler") in ch and b in ix]
+    rest_R = torch.from_numpy(sk.R)  # the rest orientations mpfb_pose would compute per frame
     targets: dict[str, list] = {f"{SIDE[s]}_{k}": [] for s in "LR" for k in ("foot", "knee", "hand", "elbow")}
     poses, drops = [], []
     for i, t in enumerate(times):
         D = base_D.copy()
-        fk = mpfb_pose(body, {b: ch[(b, "rotation_euler")][i] for b in fk_names}, shape)
+        fk = mpfb_pose(body, {b: ch[(b, "rotation_euler")][i] for b in fk_names}, shape, bones=rest_R)
         for b in fk_names:
             D[ix[b]] = rotmat(fk[ix[b]])
         # The root's turn, given to each child about the child's own head.

@@ -347,13 +347,18 @@ def photo_texture(avatar, photo, mask, body, fit, completion=None):
     return replace(avatar, texture=composite_visible(avatar.texture, hi))
 
 
-def write_outputs(out: Path, avatar, completion, partial, fit_info: dict) -> dict:
+def write_outputs(out: Path, avatar, completion, partial, fit_info: dict, repose: str | None = None) -> dict:
+    """The avatar folder's files; avatar.glb is rigged, with the walk (and ``repose``, a pose
+    file) as animation clips."""
+    from diffav.anim.clips import avatar_clips
     from diffav.avatar.export import export_glb, export_obj
+    from diffav.body import default_body
     from diffav.completion.model import numpy_hwc
     from diffav.io.atomic import json_safe, write_json
     from diffav.io.images import write_exr, write_png
 
-    paths = {"glb": export_glb(avatar, out / "avatar.glb")}
+    body = default_body()
+    paths = {"glb": export_glb(avatar, out / "avatar.glb", body, avatar_clips(body, avatar.pose, avatar.shape, repose))}
     paths.update({f"obj_{k}" if k != "obj" else "obj": v for k, v in export_obj(avatar, out / "avatar.obj").items()})
     paths["texture"] = write_png(out / "texture.png", numpy_hwc(completion.texture))
     paths["segmentation"] = write_png(out / "segmentation.png", completion.segmentation.cpu().numpy().astype(np.uint8))
@@ -530,7 +535,7 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
             avatar, fit = refined.avatar, refined.fit
             mesh, _ = avatar_render_mesh(avatar)
         consistency = st.run("consistency", garment_consistency_of, avatar, completion, partial, completer.ctx)
-        outputs = st.run("export", write_outputs, out, avatar, completion, partial, fit_record(body, photo, fit, evidence, focal))
+        outputs = st.run("export", write_outputs, out, avatar, completion, partial, fit_record(body, photo, fit, evidence, focal), cfg.repose)
         from diffav.photo.animate import AvatarFilm, animations
 
         def animate():
