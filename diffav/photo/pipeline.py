@@ -284,6 +284,47 @@ def garment_labels(photo, evidence, cfg: PhotoAvatarConfig, body, fit):
     return np.where(evidence.mask, lab, 0), "body-part prior (no garment parser found)"
 
 
+@dataclass
+class CompletionInputs:
+    """What the job makes of a photo for the completion (the stages after the detection).
+
+    Attributes:
+        focal: the focal length and its source (:func:`intrinsics_for`). fit: the
+            :class:`~diffav.photo.fit.BodyFit`. labels: (H, W) int garment labels per pixel, and
+            label_source where they came from. partial: the
+            :class:`~diffav.photo.partial.PhotoPartial` maps at the requested UV resolution.
+    """
+
+    focal: dict
+    fit: object
+    labels: np.ndarray
+    label_source: str
+    partial: object
+
+
+def completion_inputs(photo, evidence, cfg: PhotoAvatarConfig, body, uv_res: int, fit_config=None, run=None) -> CompletionInputs:
+    """Fit, garment labels and partial maps of a photo whose person was found (``evidence``,
+    :func:`gather_evidence`): the job's stages between the detection and the completion, also
+    what the product dataset (:mod:`diffav.data.dataset.product`) trains the completion on.
+
+    Args:
+        uv_res: side of the partial maps (the completion models' UV resolution).
+        fit_config: a :class:`~diffav.photo.fit.FitConfig` overriding ``cfg``'s iteration counts.
+        run: ``run(name, fn, *args)`` runs a stage (:meth:`Stages.run` times it); None calls it.
+    """
+    from diffav.photo.fit import FitConfig, fit_body
+    from diffav.photo.partial import photo_partial_maps
+
+    run = run or (lambda _name, fn, *a, **k: fn(*a, **k))
+    K, focal = intrinsics_for(photo, cfg)
+    fcfg = fit_config or FitConfig(keypoint_iters=cfg.keypoint_iters, silhouette_iters=cfg.silhouette_iters,
+                                   silhouette_res=cfg.silhouette_res)
+    fit = run("fit", fit_body, body, evidence.keypoints, K, photo.width, photo.height, evidence.mask, evidence.cut_off, fcfg)
+    labels, label_source = run("labels", garment_labels, photo, evidence, cfg, body, fit)
+    partial = run("partial maps", photo_partial_maps, photo.srgb, evidence.mask, body, fit.clothed_vertices, fit.camera, uv_res, labels)
+    return CompletionInputs(focal, fit, labels, label_source, partial)
+
+
 def complete_maps(completer, partial, method: str = "model"):
     """The completed maps (a :class:`~diffav.completion.model.Completion`) by ``method`` (see
     :attr:`PhotoAvatarConfig.completion`): the networks, or a baseline's texture and
@@ -488,9 +529,7 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
     from diffav.avatar.assemble import assemble_avatar, avatar_render_mesh
     from diffav.body import default_body
     from diffav.completion.model import Completer, shipped_models_dir
-    from diffav.photo.fit import FitConfig, fit_body
     from diffav.photo.flat import rerender_flat
-    from diffav.photo.partial import photo_partial_maps
     from diffav.render.backend import set_backend
 
     st = Stages(cfg.progress, 12 + bool(cfg.refine) + bool(report), torch_threads=cfg.torch_threads)
@@ -514,13 +553,8 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
         evidence = st.run("detect", gather_evidence, photo, cfg, load)
         st.seconds["detect"] = round(max(0.0, st.seconds["detect"] - timings["load"]), 3)
         out = ensure_writable_dir(cfg.out)
-        K, focal = intrinsics_for(photo, cfg)
-        fcfg = fit_config or FitConfig(keypoint_iters=cfg.keypoint_iters, silhouette_iters=cfg.silhouette_iters,
-                                       silhouette_res=cfg.silhouette_res)
-        fit = st.run("fit", fit_body, body, evidence.keypoints, K, photo.width, photo.height, evidence.mask, evidence.cut_off, fcfg)
-        labels, label_source = st.run("labels", garment_labels, photo, evidence, cfg, body, fit)
-        partial = st.run("partial maps", photo_partial_maps, photo.srgb, evidence.mask, body, fit.clothed_vertices, fit.camera,
-                         completer.uv_res, labels)
+        ci = completion_inputs(photo, evidence, cfg, body, completer.uv_res, fit_config, st.run)
+        focal, fit, label_source, partial = ci.focal, ci.fit, ci.label_source, ci.partial
         completion = st.run("completion", complete_maps, completer, partial, cfg.completion)
         avatar = st.run("assemble", assemble_avatar, body, completion, shape=fit.shape, pose=fit.pose, texture_size=cfg.texture_size)
         avatar = st.run("photo texture", photo_texture, avatar, photo, evidence.mask, body, fit, completion)
