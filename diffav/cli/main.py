@@ -108,6 +108,7 @@ MODULES = {
     "avatar": "diffav.cli.avatar_cmd",
     "register": "diffav.cli.register_cmd",
     "edit": "diffav.cli.edit_cmd",
+    "view": "diffav.cli.view_cmd",
 }
 DESCRIPTION = (
     "diffav: 360-degree textured avatars in a body model's UV space, rendered with Mitsuba 3. "
@@ -115,8 +116,9 @@ DESCRIPTION = (
     "truth), 'diffav dataset build --help' (training views and partial UV maps), 'diffav train "
     "--help' (the completion networks), 'diffav complete --help' (partial maps -> completed maps), "
     "'diffav eval completion --help' (networks vs baselines on held-out subjects), 'diffav register "
-    "--help' (a scan -> registered subject folder), 'diffav avatar --help' (a real photo -> avatar) and "
-    "'diffav edit --help' (an avatar with a new garment texture, another avatar's garment, or new sleeve and trouser lengths)."
+    "--help' (a scan -> registered subject folder), 'diffav avatar --help' (a real photo -> avatar), "
+    "'diffav edit --help' (an avatar with a new garment texture, another avatar's garment, or new sleeve and trouser lengths) "
+    "and 'diffav view --help' (an avatar's rigged GLB in one HTML page)."
 )
 
 
