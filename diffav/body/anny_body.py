@@ -35,6 +35,7 @@ from diffav.body.base import (
 )
 from diffav.core.geometry import Z_UP_TO_Y_UP
 from diffav.core.native_output import quiet_native_output
+from diffav.io.locks import atomic_save, folder_lock
 
 log = logging.getLogger(__name__)
 
@@ -193,27 +194,69 @@ def _defer_trimesh() -> None:
         sys.modules[name] = _Deferred(name)
 
 
+@contextlib.contextmanager
+def _atomic_cache_entries():
+    """anny's ``ModelData.save_safetensors`` (it writes cache entries in place) through
+    :func:`~diffav.io.locks.atomic_save` while inside; put back on exit."""
+    from anny.models.model_data import ModelData
+
+    original = ModelData.__dict__.get("save_safetensors")
+    if original is None:  # another anny: left as it is
+        yield
+        return
+    ModelData.save_safetensors = atomic_save(original)
+    try:
+        yield
+    finally:
+        ModelData.save_safetensors = original
+
+
+def _set_aside_unreadable_entries(cache: Path) -> list[Path]:
+    """Rename every cache entry whose safetensors header does not read (a file truncated by a
+    build killed before :func:`~diffav.io.locks.atomic_save`) to ``*.corrupt``; returns them."""
+    from safetensors import safe_open
+
+    bad = []
+    for path in sorted(cache.rglob("*.safetensors")):
+        try:
+            with safe_open(str(path), framework="pt"):
+                pass
+        except Exception:  # noqa: BLE001  (SafetensorError, OSError: either way it cannot be loaded)
+            aside = path.with_suffix(".corrupt")
+            os.replace(path, aside)
+            bad.append(aside)
+    return bad
+
+
 def _new_anny():
     """``anny.Anny()`` as diffav uses it (every default: rig ``anny``, topology ``anny``, no local
-    changes, no facial actions, compact phenotype blend shapes), float64 as anny builds it."""
-    import fcntl
+    changes, no facial actions, compact phenotype blend shapes), float64 as anny builds it.
 
+    Two processes building the cache at once (two tests, a demo beside ``make test``) must not
+    read each other's half-written entries: the build holds :func:`~diffav.io.locks.folder_lock`,
+    and anny's entries are written whole or not at all (:func:`~diffav.io.locks.atomic_save`).
+    An unreadable entry left by an older build is set aside (``*.corrupt``, one warning) and
+    built again."""
     _import_roma_lazily()
     _defer_trimesh()
     import anny  # heavy: imports warp; kept out of `import diffav`
+    from anny import paths as anny_paths
+    from safetensors import SafetensorError
 
-    # anny writes its cache entries in place, so two processes building it at once (two tests,
-    # a demo beside `make test`) could read each other's half-written files. One lock per cache
-    # folder makes the second wait for the first and then load what it built.
     cache = cache_dir()
-    cache.mkdir(parents=True, exist_ok=True)
-    with open(cache / ".diffav-build.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+    # anny read ANNY_CACHE_DIR once, at its import: the folder locked must be the one it writes.
+    anny_paths.set_anny_cache_path(cache)
+    with folder_lock(cache), _atomic_cache_entries(), _fast_blend_shape_parser():
+        # the fast parser is consulted only when anny has to build a cache entry
         try:
-            with _fast_blend_shape_parser():  # consulted only when anny has to build a cache entry
-                return anny.Anny()
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
+            return anny.Anny()
+        except SafetensorError:
+            bad = _set_aside_unreadable_entries(cache)
+            if not bad:
+                raise
+            log.warning("Anny's cache held unreadable entries (%s); set aside, building them again",
+                        ", ".join(str(p) for p in bad))
+            return anny.Anny()
 
 
 def build_cache() -> Path:
