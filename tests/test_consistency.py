@@ -142,3 +142,30 @@ def test_variation_below_one_jnd_is_no_spread():
     tex[back] = lab2rgb(np.tile(base, (back.sum(), 1)) + np.stack([0 * ang, 2.0 * np.cos(ang), 2.0 * np.sin(ang)], 1))
     old = garment_consistency(tex, seg, seen, layout, spread_floor=1.0)["labels"]["lower"]["spread"]
     assert old == pytest.approx(2.0, abs=0.05)
+
+
+def test_both_percentiles_and_their_difference_in_delta_e():
+    """The spread's two percentiles are kept unfloored, and their difference (unseen minus seen,
+    ΔE in a*, b*) reads alike for a plain and a busy garment where the ratio does not."""
+    from diffav.core.colour import srgb_to_lab_np
+
+    tex, seg, seen, layout = scene()
+    shifted = (0.2, 0.5, 0.2)
+    tex[(seg == LOWER) & ~seen] = shifted
+    out = garment_consistency(tex, seg, seen, layout)
+    low, up = out["labels"]["lower"], out["labels"]["upper"]
+    # solid seen side: no spread; every unseen texel at one chroma distance from the seen median
+    distance = float(np.linalg.norm(srgb_to_lab_np(np.array(shifted))[1:] - srgb_to_lab_np(np.array(BLUE))[1:]))
+    assert low["spread_seen"] == pytest.approx(0.0, abs=1e-9)
+    assert low["spread_unseen"] == pytest.approx(distance, rel=1e-9)
+    assert low["spread_delta_e"] == pytest.approx(distance, rel=1e-9)
+    assert low["spread"] == pytest.approx(distance / SPREAD_FLOOR, rel=1e-9)  # the ratio still floors
+    assert up["spread_delta_e"] == pytest.approx(0.0, abs=1e-9)
+    assert out["worst_spread_delta_e"] == {"label": "lower", "value": low["spread_delta_e"]}
+    # a flatter back gives a negative difference
+    rng = np.random.default_rng(2)
+    front = (seg == UPPER) & seen
+    tex[front] = np.clip(np.array(RED) + rng.normal(0, 0.05, (front.sum(), 3)), 0, 1)
+    up = garment_consistency(tex, seg, seen, layout)["labels"]["upper"]
+    assert up["spread_seen"] > 5 * SPREAD_FLOOR and up["spread_unseen"] < 2  # solid red, near the noisy median
+    assert up["spread_delta_e"] == up["spread_unseen"] - up["spread_seen"] < -10

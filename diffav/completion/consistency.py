@@ -9,7 +9,12 @@ the photo saw and those the completion invented:
 - ``spread``: the 90th percentile of the unseen texels' chroma distance (in a*, b*) to the seen
   median, over the same for the seen texels, each floored at :data:`SPREAD_FLOOR` so that a
   solid garment completed solid scores 1. Above 1 the completion is more colourful than the
-  photo (a rainbow back); below, flatter (a blurred print).
+  photo (a rainbow back); below, flatter (a blurred print);
+- ``spread_seen``, ``spread_unseen``: both percentiles themselves, ΔE76 units in a*, b*, not
+  floored, and ``spread_delta_e``, their difference (unseen minus seen): the same comparison in
+  ΔE, which reads alike for every garment. A spread ratio of 1.5 is 15 ΔE more colour on a
+  print whose seen texels spread 30 ΔE, and 1.2 ΔE, below one just-noticeable difference, on a
+  plain garment at the floor.
 
 Medians and a percentile rather than means and a maximum: a few mislabelled texels at a garment's
 border (another garment's colour) must not decide the score.
@@ -73,8 +78,12 @@ def _lab(texture: np.ndarray) -> np.ndarray:
 
 def _chroma_p90(ab: np.ndarray, centre: np.ndarray, floor: float = SPREAD_FLOOR) -> float:
     """ab (N, 2), centre (2,) -> the percentile of the distances, floored at ``floor``."""
-    d = np.linalg.norm(ab - centre, axis=1)
-    return max(float(np.percentile(d, SPREAD_PERCENTILE)), floor)
+    return max(_chroma_percentile(ab, centre), floor)
+
+
+def _chroma_percentile(ab: np.ndarray, centre: np.ndarray) -> float:
+    """ab (N, 2), centre (2,) -> the :data:`SPREAD_PERCENTILE` of the distances (ΔE76 in a*, b*)."""
+    return float(np.percentile(np.linalg.norm(ab - centre, axis=1), SPREAD_PERCENTILE))
 
 
 def garment_consistency(texture, segmentation, seen, layout, min_texels: int = 50, labels=SCORED_LABELS,
@@ -92,10 +101,12 @@ def garment_consistency(texture, segmentation, seen, layout, min_texels: int = 5
             scores taken under it, as ``eval/consistency_range.py --floor`` does).
 
     Returns:
-        ``{"labels": {name: {"delta_e", "spread", "seen", "unseen"}}`` for each label scored,
-        ``"skipped": [names]`` for the rest (too few texels), and ``"worst_delta_e"`` /
-        ``"worst_spread"``: ``{"label", "value"}`` of the largest ΔE and of the spread furthest
-        from 1 on a log scale (0.5 as bad as 2), or None when no label was scored.
+        ``{"labels": {name: {"delta_e", "spread", "spread_seen", "spread_unseen",
+        "spread_delta_e", "seen", "unseen"}}}`` for each label scored, ``"skipped": [names]``
+        for the rest (too few texels), and ``"worst_delta_e"`` / ``"worst_spread"`` /
+        ``"worst_spread_delta_e"``: ``{"label", "value"}`` of the largest ΔE, of the spread
+        furthest from 1 on a log scale (0.5 as bad as 2) and of the spread difference furthest
+        from 0, or None when no label was scored.
     """
     tex = np.asarray(texture, np.float64)
     seg = np.asarray(segmentation)
@@ -120,16 +131,23 @@ def garment_consistency(texture, segmentation, seen, layout, min_texels: int = 5
             skipped.append(name)
             continue
         ms, mu = np.median(s, 0), np.median(u, 0)
+        ps, pu = _chroma_percentile(s[:, 1:], ms[1:]), _chroma_percentile(u[:, 1:], ms[1:])
         scores[name] = {
             "delta_e": float(delta_e_cie76(torch.from_numpy(mu), torch.from_numpy(ms))),
-            "spread": _chroma_p90(u[:, 1:], ms[1:], spread_floor) / _chroma_p90(s[:, 1:], ms[1:], spread_floor),
+            "spread": max(pu, spread_floor) / max(ps, spread_floor),
+            "spread_seen": ps,
+            "spread_unseen": pu,
+            "spread_delta_e": pu - ps,
             "seen": len(s),
             "unseen": len(u),
         }
-    worst_de = worst_sp = None
+    worst_de = worst_sp = worst_sd = None
     if scores:
         k = max(scores, key=lambda n: scores[n]["delta_e"])
         worst_de = {"label": k, "value": scores[k]["delta_e"]}
         k = max(scores, key=lambda n: abs(np.log(scores[n]["spread"])))
         worst_sp = {"label": k, "value": scores[k]["spread"]}
-    return {"labels": scores, "skipped": skipped, "worst_delta_e": worst_de, "worst_spread": worst_sp}
+        k = max(scores, key=lambda n: abs(scores[n]["spread_delta_e"]))
+        worst_sd = {"label": k, "value": scores[k]["spread_delta_e"]}
+    return {"labels": scores, "skipped": skipped, "worst_delta_e": worst_de, "worst_spread": worst_sp,
+            "worst_spread_delta_e": worst_sd}

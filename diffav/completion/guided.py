@@ -58,8 +58,8 @@ texels U (in CIELAB, against the photo's seen texels S of L):
 - trust: the network keeps weight w on U, the structural prior (same-label mirror, nearest seen
   same-label texel, label median) 1 - w, where w falls linearly from 1 to 0 as the network's
   original drift grows: its median's ΔE76 from the seen median from :attr:`GuideConfig.keep_delta_e`
-  to :attr:`GuideConfig.drop_delta_e`, or its chroma-spread ratio (as in
-  :mod:`diffav.completion.consistency`) from ``keep_spread`` to ``drop_spread`` (the smaller w of the two);
+  to :attr:`GuideConfig.drop_delta_e`, or its chroma-spread ratio (:func:`_chroma_spread`, with
+  guided's own constants) from ``keep_spread`` to ``drop_spread`` (the smaller w of the two);
 - a label the photo saw fewer than ``min_seen`` texels of keeps the network's colours (nothing to
   match them to).
 
@@ -83,6 +83,13 @@ import numpy as np
 from diffav.completion.context import UVContext
 from diffav.core.colour import lab_to_srgb_np, srgb_to_lab_np
 from diffav.core.labels import GARMENT_LABELS
+
+# guided's own measure of a garment's chroma spread (the percentile of its texels' a*, b* distance
+# to a centre, floored): the same numbers as the consistency score's today, but its own, so that
+# the score (diffav.completion.consistency) can change without changing what guided does, and
+# guided is never tuned by editing the score. ΔE76 units; the floor is one just-noticeable difference.
+GUIDE_SPREAD_PERCENTILE = 90.0
+GUIDE_SPREAD_FLOOR = 2.3
 
 
 @dataclass(frozen=True)
@@ -491,7 +498,6 @@ def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContex
         (R, R, 3) float32 in [0, 1]: seen layout texels the photo's, unseen ones guided, off the
         layout the network's.
     """
-    from diffav.completion.consistency import _chroma_p90
     from diffav.completion.prior import structural_prior
 
     net = np.clip(np.asarray(network_texture, np.float32), 0, 1)
@@ -513,9 +519,9 @@ def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContex
             out[u] = L_net[u]
             continue
         ms, mn = np.median(L_part[s], 0), np.median(L_net[u], 0)
-        cs = _chroma_p90(L_part[s][:, 1:], ms[1:])
+        cs = _chroma_spread(L_part[s][:, 1:], ms[1:])
         drift = float(np.linalg.norm(ms - mn))
-        spread = _chroma_p90(L_net[u][:, 1:], mn[1:]) / cs
+        spread = _chroma_spread(L_net[u][:, 1:], mn[1:]) / cs
         shifted = _limit_chroma(L_net[u] + (ms - mn), ms, cs)
         w = min(_ramp(drift, cfg.keep_delta_e, cfg.drop_delta_e), _ramp(spread, cfg.keep_spread, cfg.drop_spread))
         out[u] = w * shifted + (1.0 - w) * L_prior[u]
@@ -704,24 +710,26 @@ def _hold_spreads(lab, lab_seen, seen, labels, layout, min_seen: int) -> None:
     most 1), as :func:`guided_texture` does with the network's colours: a garment's invented
     part no more varied than the part the photo showed. About the seen median, not the unseen
     one: on a solid garment what is left of the median offset would count as spread."""
-    from diffav.completion.consistency import _chroma_p90
-
     unseen = layout & ~seen
     for label in np.unique(labels[unseen]):
         u, s = unseen & (labels == label), seen & (labels == label)
         if s.sum() < min_seen or u.sum() < min_seen:
             continue
         ms = np.median(lab_seen[s], 0)
-        lab[u] = _limit_chroma(lab[u], ms, _chroma_p90(lab_seen[s][:, 1:], ms[1:]))
+        lab[u] = _limit_chroma(lab[u], ms, _chroma_spread(lab_seen[s][:, 1:], ms[1:]))
+
+
+def _chroma_spread(ab: np.ndarray, centre: np.ndarray) -> float:
+    """ab (N, 2), centre (2,) -> the :data:`GUIDE_SPREAD_PERCENTILE` of the distances (ΔE76),
+    at least :data:`GUIDE_SPREAD_FLOOR`."""
+    return max(float(np.percentile(np.linalg.norm(ab - centre, axis=1), GUIDE_SPREAD_PERCENTILE)), GUIDE_SPREAD_FLOOR)
 
 
 def _limit_chroma(vals: np.ndarray, centre: np.ndarray, limit: float) -> np.ndarray:
     """(N, 3) CIELAB -> the same with a*, b* scaled about ``centre``'s (3,) so that the 90th
     percentile of their distance to it is at most ``limit`` (L* as it is)."""
-    from diffav.completion.consistency import SPREAD_PERCENTILE
-
     out = np.array(vals)
     dev = out[:, 1:] - centre[1:]
-    cn = max(float(np.percentile(np.linalg.norm(dev, axis=1), SPREAD_PERCENTILE)), 1e-6)
+    cn = max(float(np.percentile(np.linalg.norm(dev, axis=1), GUIDE_SPREAD_PERCENTILE)), 1e-6)
     out[:, 1:] = centre[1:] + dev * min(1.0, limit / cn)
     return out
