@@ -181,14 +181,13 @@ def retextured(mesh, texture_srgb: np.ndarray, size: int | None = None, name: st
 
 
 def turned_renders(mesh, camera, joints_world: np.ndarray, yaws, res: int, spp: int) -> list[tuple[np.ndarray, object]]:
-    """``mesh`` from ``camera`` (at res², square pixels) turned by each yaw about the hips of
-    ``joints_world`` about the camera's vertical, under even light; the sampler's seed is the
-    yaw's index (as in :func:`turned_views`). Returns per yaw ((res, res, 3) float32 sRGB, the
+    """``mesh`` from ``camera`` (at res²) turned by each yaw about the hips of ``joints_world``
+    about the camera's vertical, under even light: the cameras and sampler seeds (the yaw's index)
+    of the truth's side of :func:`turned_views`. Returns per yaw ((res, res, 3) float32 sRGB, the
     exact surface passes: mask, segmentation, ...)."""
     from diffav.photo.flat import FlatView
 
     cam = camera.resized(res, res)
-    cam.K[1, 1] = cam.K[0, 0]
     axis = camera.R @ np.array([0.0, 1.0, 0.0])
     pivot = hip_pivot(camera, joints_world)
     fv = FlatView([mesh], cam, NOVEL_BACKGROUND, spp)
