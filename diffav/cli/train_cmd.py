@@ -57,8 +57,9 @@ def _describe(name: str, cfg: TrainConfig) -> str:
 
 
 def stage_presets() -> list[str]:
-    """The presets ``diffav train`` takes: ``length`` trains with train/train_length.py, on data of its own."""
-    return [n for n, p in PRESETS.items() if p.stage in STAGES]
+    """The presets ``diffav train`` takes: the three stages' and the learned completion's
+    (``texture-residual``); ``length`` trains with train/train_length.py, on data of its own."""
+    return [n for n, p in PRESETS.items() if p.stage in (*STAGES, "texture_residual")]
 
 
 def command_type():

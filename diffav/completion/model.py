@@ -17,7 +17,11 @@ import numpy as np
 import torch
 
 from diffav.completion.context import UVContext, body_context
-from diffav.completion.prior_generator import PriorGeneratorConfig, build_generator
+from diffav.completion.prior_generator import PriorGeneratorConfig
+from diffav.completion.residual_generator import (
+    ResidualGeneratorConfig,
+    build_generator,
+)
 from diffav.completion.stages import (
     SPECS,
     STAGES,
@@ -87,7 +91,8 @@ class StageModel:
         check_stage(got)
         try:
             # The prior-correcting texture generator stores its extra fields with the others.
-            cfg = (PriorGeneratorConfig if got == "texture_prior" else GeneratorConfig)(**json.loads(md["generator"]))
+            cfg_type = {"texture_prior": PriorGeneratorConfig, "texture_residual": ResidualGeneratorConfig}.get(got, GeneratorConfig)
+            cfg = cfg_type(**json.loads(md["generator"]))
             uv_res = int(md["uv_res"])
             meta = json.loads(md.get("meta", "{}"))
         except (KeyError, TypeError, ValueError) as exc:

@@ -38,6 +38,12 @@ from diffav.uv.mirror import REFLECTIONS, MirrorMaps
 # The colour an unseen texel gets when nothing at all was seen (no evidence to spread).
 NO_EVIDENCE_GREY = 0.5
 
+# Where each texel's colour came from (``structural_prior(..., return_source=True)``): off the
+# layout, seen, its 3D mirror, the nearest seen same-label texel, the label's median, or grey
+# (the photo saw none of the label). The learned completion (:mod:`diffav.completion.residual`)
+# reads it to learn when a copy is wrong.
+PRIOR_SOURCES: tuple[str, ...] = ("off", "seen", "mirror", "nearest", "median", "grey")
+
 # Farthest a nearest-texel copy may come from: along the body (metres) ...
 MAX_NEAREST_M = 0.15
 # ... or in UV, as a fraction of the map side (so the same at every resolution).
@@ -107,7 +113,8 @@ def structural_prior(
     max_mirror_distance: float = 0.04,
     max_nearest: float | None = None,
     sources=None,
-) -> np.ndarray:
+    return_source: bool = False,
+):
     """Complete a partial texture from its own seen texels (see the module docstring).
 
     Args:
@@ -127,10 +134,12 @@ def structural_prior(
         sources: optional (H, W) bool, the seen texels that may be copied (None: all seen layout
             texels). A seen texel left out keeps its colour but is neither mirrored, nor copied as
             the nearest, nor counted in its label's median: a chest print must not reach the back.
+        return_source: also return where each texel's colour came from.
 
     Returns:
         (H, W, 3) float32: seen layout texels unchanged, every unseen layout texel filled,
-        texels off the layout as given.
+        texels off the layout as given; with ``return_source``, the pair (that, (H, W) int8
+        index into :data:`PRIOR_SOURCES`).
     """
     tex, seen, seg, layout = _check(partial_texture, seen, segmentation, layout, mirror)
     h, w = seg.shape
@@ -142,10 +151,12 @@ def structural_prior(
     out = tex.copy()
     flat_tex, flat_out = tex.reshape(-1, 3), out.reshape(-1, 3)
     todo = (layout & ~seen).reshape(-1)
+    code = np.where((layout & seen).reshape(-1), 1, 0).astype(np.int8)  # PRIOR_SOURCES: off / seen
 
     msrc = mirror_sources(src_ok, seg, mirror, max_mirror_distance)
     hit = todo & (msrc >= 0)
     flat_out[hit] = flat_tex[msrc[hit]]
+    code[hit] = 2
     todo &= ~hit
 
     pos = None if positions is None else np.asarray(positions, np.float64).reshape(-1, 3)
@@ -159,6 +170,7 @@ def structural_prior(
         have = src_f & (seg_f == label)
         if not have.any():
             flat_out[mine] = NO_EVIDENCE_GREY
+            code[mine] = 5
             continue
         if pos is None:
             idx, near = _nearest_uv(have.reshape(h, w), mine.reshape(h, w), limit * max(h, w))
@@ -167,7 +179,8 @@ def structural_prior(
         fill = np.flatnonzero(mine)
         flat_out[fill[near]] = flat_tex[idx[near]]
         flat_out[fill[~near]] = np.median(flat_tex[have], axis=0)
-    return out
+        code[fill] = np.where(near, 3, 4)
+    return (out, code.reshape(h, w)) if return_source else out
 
 
 @lru_cache(maxsize=4)

@@ -51,6 +51,12 @@ SPECS = {
     # Optional, not part of the completion chain (``--completion guided`` can use it).
     "texture_prior": StageSpec("texture_prior", 14, 3, "none",
                                "the texture stage's 11 inputs, structural prior RGB (3)"),
+    # The learned completion (``--completion learned``, diffav.completion.residual): prior +
+    # residual with global context; it also sees the labels and which source the prior copied
+    # each texel from, to learn where copying is wrong. See :func:`residual_input`.
+    "texture_residual": StageSpec("texture_residual", 21, 3, "none",
+                                  "partial RGB * vis (3), vis (1), structural prior RGB (3), completed labels one-hot "
+                                  "skin..shoes (6), prior source one-hot seen/mirror/nearest/median/grey (5), u v (2), layout (1)"),
     # The editing network of ``diffav edit length`` (not part of the completion chain, see
     # diffav.edit): repaints the texels a new sleeve or trouser length changes.
     "length": StageSpec("length", 10, 6, "sigmoid",
@@ -151,6 +157,22 @@ def texture_prior_input(partial_texture, visibility, prior, ctx: UVContext) -> t
     return torch.cat([texture_input(partial_texture, visibility, ctx), check_texture(prior, ctx)], 1)
 
 
+def residual_input(partial_texture, visibility, prior, labels, source, ctx: UVContext) -> torch.Tensor:
+    """The ``texture_residual`` stage's input: partial (B, 3, R, R) in [0, 1], visibility
+    (B, 1, R, R), structural prior (B, 3, R, R) in [0, 1], completed labels (B, R, R) int in
+    [0, L), the prior's source (B, R, R) int, an index into
+    :data:`diffav.completion.prior.PRIOR_SOURCES` -> (B, 21, R, R): partial * vis, vis, the prior
+    (channels 4..6), the L - 1 = 6 garment labels one-hot (background is no channel), the 5
+    sources but "off" one-hot, u v, layout. Sources other than the six of PRIOR_SOURCES count as
+    none."""
+    tex, vis, prior = check_texture(partial_texture, ctx), check_visibility(visibility, ctx), check_texture(prior, ctx)
+    lab = check_labels(labels, ctx)
+    src = _check_map(torch.as_tensor(source), None, ctx, "prior source", "").long()
+    onehot_lab = (lab.unsqueeze(1) == torch.arange(1, ctx.num_labels, device=lab.device).reshape(1, -1, 1, 1)).float()
+    onehot_src = (src.unsqueeze(1) == torch.arange(1, 6, device=src.device).reshape(1, -1, 1, 1)).float()
+    return torch.cat([tex * vis, vis, prior, onehot_lab, onehot_src, _context_channels(ctx, tex.shape[0], tex.device)], 1)
+
+
 def segmentation_input(partial_segmentation, visibility, ctx: UVContext) -> torch.Tensor:
     """labels (B, R, R) int64, visibility (B, 1, R, R) -> generator input (B, 11, R, R).
 
@@ -183,6 +205,8 @@ def stage_input(stage: str, batch: dict, ctx: UVContext) -> torch.Tensor:
         return texture_input(batch["partial_texture"], batch["visibility"], ctx)
     if stage == "texture_prior":
         return texture_prior_input(batch["partial_texture"], batch["visibility"], batch["prior"], ctx)
+    if stage == "texture_residual":
+        return residual_input(batch["partial_texture"], batch["visibility"], batch["prior"], batch["labels"], batch["prior_source"], ctx)
     if stage == "segmentation":
         return segmentation_input(batch["partial_segmentation"], batch["visibility"], ctx)
     if stage == "displacement":
@@ -197,7 +221,7 @@ def stage_target(stage: str, batch: dict, ctx: UVContext) -> torch.Tensor:
     """What the generator of ``stage`` should output, in its output range: texture (B, 3, R, R) in
     [0, 1], segmentation colours (B, 3, R, R) in [0, 1], displacement / DISP_SCALE (B, 3, R, R)
     in [-1, 1]; length: texture and label colours (B, 6, R, R) in [0, 1]."""
-    if stage in ("texture", "texture_prior"):
+    if stage in ("texture", "texture_prior", "texture_residual"):
         return check_texture(batch["gt_texture"], ctx)
     if stage == "segmentation":
         return labels_to_colors(check_labels(batch["gt_segmentation"], ctx), ctx.palette)
@@ -222,7 +246,7 @@ def decode_output(stage: str, raw: torch.Tensor, ctx: UVContext) -> dict[str, to
     segmentation (B, R, R) int64 labels and segmentation_colors (B, 3, R, R); displacement
     (B, 3, R, R) metres (tangent, bitangent, normal), zero off the layout."""
     layout = ctx.layout_tensor().to(raw.device)
-    if stage in ("texture", "texture_prior"):
+    if stage in ("texture", "texture_prior", "texture_residual"):
         b, c, h, w = raw.shape
         idx = torch.as_tensor(ctx.nearest_index(), device=raw.device)
         return {"texture": raw.clamp(0, 1).reshape(b, c, h * w)[..., idx].reshape(b, c, h, w)}

@@ -34,8 +34,11 @@ from diffav.completion.context import UVContext, body_context
 from diffav.completion.model import FORMAT, StageModel, shipped_models_dir
 from diffav.completion.prior_generator import (
     PriorGeneratorConfig,
-    build_generator,
     init_from_generator,
+)
+from diffav.completion.residual_generator import (
+    ResidualGeneratorConfig,
+    build_generator,
 )
 from diffav.completion.stages import (
     SPECS,
@@ -56,6 +59,7 @@ from diffav.nn import (
     wgan_critic_loss,
     wgan_generator_loss,
 )
+from diffav.nn.colour_loss import delta_e_loss
 
 log = logging.getLogger("diffav.train")
 CKPT_FORMAT = "diffav-train-1"
@@ -70,6 +74,8 @@ class LossWeights:
         l1: L1 on the layout's texels.
         perceptual: VGG-19 perceptual loss (texture only).
         dssim: (1 - MS-SSIM) / 2.
+        delta_e: mean CIEDE2000 on the layout's texels (:func:`diffav.nn.colour_loss.delta_e_loss`;
+            texture stages only), in ΔE00 units.
         gp: the critic's gradient penalty (WGAN-GP's lambda).
         drift: keeps critic scores near 0 (ProGAN's epsilon-drift); WGAN scores are otherwise unbounded.
     """
@@ -78,6 +84,7 @@ class LossWeights:
     l1: float = 100.0
     perceptual: float = 0.0
     dssim: float = 0.0
+    delta_e: float = 0.0
     gp: float = 10.0
     drift: float = 1e-3
 
@@ -111,7 +118,9 @@ class TrainConfig:
         threads: torch CPU threads (0: torch's default).
         global_block: texture_prior only: the generator's global-context block at the bottleneck
             (none, attention or ffc; :mod:`diffav.completion.prior_generator`).
-        prior_segmentation: texture_prior only: the labels the training priors are computed with,
+        res_blocks: texture_residual only: the bottleneck's blocks, ffc (Fast Fourier Convolution
+            blocks, a global receptive field) or conv (:mod:`diffav.completion.residual_generator`).
+        prior_segmentation: texture_prior and texture_residual only: the labels the training priors are computed with,
             "network" (the shipped segmentation network's completion of the partial labels, as at
             inference) or "gt".
         init_from: a generator file (.safetensors) whose weights seed a new run where names and
@@ -141,11 +150,15 @@ class TrainConfig:
     ckpt_minutes: float = 5.0
     threads: int = 0
     global_block: str = "none"
+    res_blocks: str = "ffc"
     prior_segmentation: str = "network"
     init_from: str | None = None
 
     def generator_config(self) -> GeneratorConfig:
         spec = SPECS[self.stage]
+        if self.stage == "texture_residual":
+            return ResidualGeneratorConfig(spec.in_channels, spec.out_channels, self.width, self.n_down, self.n_res, self.norm,
+                                           global_block=self.global_block, res_blocks=self.res_blocks)
         if self.stage == "texture_prior":
             return PriorGeneratorConfig(spec.in_channels, spec.out_channels, self.width, self.n_down, self.n_res, self.norm,
                                         prior_channel=spec.in_channels - 3, global_block=self.global_block)
@@ -171,7 +184,9 @@ def load_stage_data(data: str | Path, stage: str, progress: bool = True, *, prio
     displacement stage keeps one sample per subject (its input, the full segmentation, does
     not depend on the view). The texture_prior stage also gets ``prior`` (N, 3, R, R), computed
     once with ``prior_segmentation`` labels and cached in ``prior_cache``
-    (:func:`~diffav.completion.prior_texture.dataset_priors`).
+    (:func:`~diffav.completion.prior_texture.dataset_priors`); the texture_residual stage gets
+    ``labels`` (N, R, R), ``prior`` (N, 3, R, R) and ``prior_source`` (N, R, R), cached the same
+    way (:func:`~diffav.completion.residual.dataset_residual_maps`).
     """
     from tqdm import tqdm
 
@@ -186,6 +201,7 @@ def load_stage_data(data: str | Path, stage: str, progress: bool = True, *, prio
         "segmentation": ("partial_segmentation", "visibility", "gt_segmentation"),
         "displacement": ("gt_segmentation", "gt_displacement"),
         "texture_prior": ("partial_texture", "visibility", "gt_texture", "partial_segmentation", "gt_segmentation"),
+        "texture_residual": ("partial_texture", "visibility", "gt_texture", "partial_segmentation", "gt_segmentation"),
     }[check_stage(stage).name]
     ds = CompletionDataset(manifest, keys=need)
     index = list(range(len(ds)))
@@ -214,6 +230,12 @@ def load_stage_data(data: str | Path, stage: str, progress: bool = True, *, prio
         ctx = body_context(int(out["partial_texture"].shape[-1]))
         out["prior"] = dataset_priors(out, ctx, manifest, prior_cache, prior_segmentation, progress)
         del out["partial_segmentation"], out["gt_segmentation"]  # only the prior needed them
+    if stage == "texture_residual":
+        from diffav.completion.residual import dataset_residual_maps
+
+        ctx = body_context(int(out["partial_texture"].shape[-1]))
+        out.update(dataset_residual_maps(out, ctx, manifest, prior_cache, prior_segmentation, progress))
+        del out["partial_segmentation"], out["gt_segmentation"]  # only the maps needed them
     return out
 
 
@@ -353,7 +375,7 @@ def train_stage(cfg: TrainConfig, data: str | Path, out: str | Path, *, ctx: UVC
     _broadcast(D, d)
 
     w = cfg.weights
-    textured = cfg.stage in ("texture", "texture_prior")
+    textured = cfg.stage in ("texture", "texture_prior", "texture_residual")
     perceptual = PerceptualLoss(cfg.vgg19) if (textured and w.perceptual > 0) else None
     if perceptual is not None and not perceptual.enabled:
         perceptual = None
@@ -427,6 +449,8 @@ def train_stage(cfg: TrainConfig, data: str | Path, out: str | Path, *, ctx: UVC
                 terms["dssim"] = dssim(to_unit(cfg.stage, fake), to_unit(cfg.stage, real))
             if perceptual is not None:
                 terms["perceptual"] = perceptual(fake, real)
+            if w.delta_e > 0 and textured:
+                terms["delta_e"] = delta_e_loss(fake_raw, real, layout)
             loss_g = sum(getattr(w, k) * v for k, v in terms.items())
             opt_g.zero_grad(set_to_none=True)
             loss_g.backward()
