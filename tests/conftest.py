@@ -121,7 +121,7 @@ def write_tiny_models(folder, uv_res: int = 64, seed: int = 0):
 
     torch.manual_seed(seed)
     for name, spec in SPECS.items():
-        if name == "texture_prior":  # its own generator class; a pipeline test loads it only by name
+        if name in ("texture_prior", "texture_residual"):  # their own generator classes; a pipeline test loads them only by name
             continue
         cfg = GeneratorConfig(spec.in_channels, spec.out_channels, width=4, n_down=2, n_res=1, out_activation=spec.out_activation)
         StageModel(name, uv_res, ResnetGenerator(cfg), {"note": "untrained test model"}).save(folder / f"{name}.safetensors")

@@ -161,3 +161,43 @@ def test_diffav_train_takes_the_preset():
 
     assert {"texture-residual", "texture-residual-tiny", "texture-residual-gpu"} <= set(stage_presets())
     assert PRESETS["texture-residual-gpu"].width > PRESETS["texture-residual"].width
+
+
+def test_completion_learned_in_the_photo_job(tiny_models, ctx64, tmp_path, monkeypatch):
+    import shutil
+    from types import SimpleNamespace
+
+    from diffav.completion.model import Completer, StageModel
+    from diffav.completion.residual import RESIDUAL_FILE
+    from diffav.errors import InputError
+    from diffav.photo.pipeline import PhotoAvatarConfig, complete_maps
+
+    folder = tmp_path / "models"
+    shutil.copytree(tiny_models, folder)
+    monkeypatch.setenv("DIFFAV_MODELS_DIR", str(folder))
+    completer = Completer.load(folder, ctx=ctx64)
+    r = ctx64.resolution
+    rng = np.random.default_rng(0)
+    seen = ctx64.layout & (rng.random((r, r)) > 0.5)
+    partial = SimpleNamespace(texture=rng.random((r, r, 3)).astype(np.float32), visibility=seen,
+                              segmentation=np.where(seen, 4, 0).astype(np.int64))
+    with pytest.raises(InputError, match="completion learned needs"):
+        complete_maps(completer, partial, "learned")
+    torch.manual_seed(0)
+    StageModel("texture_residual", r, ResidualGenerator(_cfg()), {}).save(folder / RESIDUAL_FILE)
+    out = complete_maps(completer, partial, "learned")
+    assert out.texture.shape == (3, r, r) and out.displacement.shape == (3, r, r)
+    # untrained, it is the structural prior on the networks' labels with the seen labels kept
+    from diffav.completion.prior_texture import seen_labels
+    from diffav.completion.residual import residual_maps
+
+    tex, vis = torch.from_numpy(partial.texture).permute(2, 0, 1), torch.from_numpy(seen.astype(np.float32))
+    net = completer.complete(tex, vis, torch.from_numpy(partial.segmentation), displacement=False)
+    labels = seen_labels(net.segmentation.numpy(), partial.segmentation, seen, ctx64.layout)
+    prior, _ = residual_maps(partial.texture, seen, labels, ctx64)
+    assert np.array_equal(out.segmentation.numpy(), labels)
+    lay = ctx64.layout
+    assert np.abs(out.texture.permute(1, 2, 0).numpy()[lay] - prior[lay]).max() < 1e-6
+    PhotoAvatarConfig(photo="x.png", out=str(tmp_path / "o"), completion="learned").validate()
+    with pytest.raises(InputError, match="--completion must be one of"):
+        PhotoAvatarConfig(photo="x.png", out=str(tmp_path / "o"), completion="learnt").validate()

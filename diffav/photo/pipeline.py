@@ -36,7 +36,7 @@ log = logging.getLogger(__name__)
 
 # The completions that run the networks: as they are, or held to the structural prior
 # (:mod:`diffav.completion.guided`); the rest are the baselines of :mod:`diffav.completion.baselines`.
-LEARNT_COMPLETIONS: tuple[str, ...] = ("model", "guided")
+LEARNT_COMPLETIONS: tuple[str, ...] = ("model", "guided", "learned")
 
 
 @dataclass
@@ -55,7 +55,8 @@ class PhotoAvatarConfig:
             the networks' labels with the long-sleeve and hair rules of
             :mod:`diffav.completion.guided`, the photo brought per garment to the networks'
             brightness, and the structural prior's colours), 'model' (the networks as they
-            are), or a
+            are), 'learned' (the structural prior corrected by the texture_residual network,
+            :mod:`diffav.completion.residual`; off by default), or a
             baseline through the very same job: 'mirror' (the body's 3D reflections), 'telea'
             (inpainting in UV), 'mean-part' (each body part's mean colour, majority label) or
             'prior' (the structural prior on the networks' segmentation: same-label 3D mirror,
@@ -336,6 +337,18 @@ def complete_maps(completer, partial, method: str = "model"):
     seg = torch.from_numpy(partial.segmentation)
     if method == "model":
         return completer.complete(tex, vis, seg, source="photo")
+    if method == "learned":
+        from diffav.completion.model import shipped_models_dir
+        from diffav.completion.residual import (
+            RESIDUAL_FILE,
+            learned_completion,
+            load_residual_model,
+        )
+
+        model = load_residual_model()
+        if model is None:
+            raise InputError(f"--completion learned needs {shipped_models_dir() / RESIDUAL_FILE}, which is not there")
+        return learned_completion(completer, model, tex, vis, seg, source="photo")
     if method == "guided":
         from diffav.completion.guided import guided_completion
         from diffav.completion.model import numpy_hwc
