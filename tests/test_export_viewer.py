@@ -48,7 +48,7 @@ def test_page_carries_the_glb_and_fetches_nothing(tmp_path):
     from diffav.uv.parts import label_colors
 
     rgb = cv2.imdecode(np.frombuffer(base64.b64decode(seg.split(",", 1)[1]), np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
-    np.testing.assert_array_equal(rgb, label_colors(7)[labels])
+    np.testing.assert_array_equal(rgb, label_colors(7)[np.full_like(labels, 4)])  # background filled from the island
     # Self-contained: no script, stylesheet or image loaded from anywhere, three.js inlined.
     assert not re.search(r"<(script|link|img)[^>]*\b(src|href)=", html)
     assert "diffav viewer; three.js r187" in html and "GLTFLoader" not in html.split("<script>", 1)[0]

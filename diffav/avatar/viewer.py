@@ -63,8 +63,10 @@ def viewer_script() -> str:
 
 
 def segmentation_png(labels: np.ndarray) -> bytes:
-    """(R, R) garment labels -> PNG bytes of their palette colours (:func:`diffav.uv.parts.label_colors`)."""
+    """(R, R) garment labels -> PNG bytes of their palette colours (:func:`diffav.uv.parts.label_colors`),
+    background texels (0) filled with their nearest other label."""
     import cv2
+    from scipy.ndimage import distance_transform_edt
 
     from diffav.core.labels import GARMENT_LABELS
     from diffav.uv.parts import label_colors
@@ -73,6 +75,11 @@ def segmentation_png(labels: np.ndarray) -> bytes:
     pal = label_colors(len(GARMENT_LABELS))
     if lab.ndim != 2 or lab.min() < 0 or lab.max() >= len(pal):
         raise ValueError(f"labels must be (R, R) in 0..{len(pal) - 1}")
+    if (lab > 0).any():
+        # Background texels (off the layout) take their nearest label: a viewer's texture lookup
+        # at an island's border would show the background's black otherwise.
+        _, (rows, cols) = distance_transform_edt(lab == 0, return_indices=True)
+        lab = lab[rows, cols]
     ok, data = cv2.imencode(".png", np.ascontiguousarray(pal[lab][..., ::-1]))
     if not ok:
         raise OSError("could not encode the segmentation as PNG")

@@ -4,7 +4,9 @@
 // <script id="avatar-glb">) and the segmentation texture (a data: URL in <script id="avatar-seg">).
 //
 // window.diffavViewer exposes the state for scripted checks: ready, clips, play(name), pause(),
-// showSegmentation(bool), time(), frames (rendered so far), error.
+// showSegmentation(bool), time(), frames (rendered so far), error. The page's URL fragment sets
+// the start: #clip=walk plays a clip (&t=0.5 holds it at 0.5 s), #seg=1 shows the segmentation
+// (viewer.html#clip=walk&seg=1).
 import * as THREE from "three";
 import { GLTFLoader } from "three/examples/jsm/loaders/GLTFLoader.js";
 import { OrbitControls } from "three/examples/jsm/controls/OrbitControls.js";
@@ -113,7 +115,7 @@ function main() {
     const center = box.getCenter(new THREE.Vector3());
     const size = box.getSize(new THREE.Vector3()).length();
     controls.target.copy(center);
-    camera.position.copy(center).add(new THREE.Vector3(0, size * 0.1, size * 1.35));
+    camera.position.copy(center).add(new THREE.Vector3(0, size * 0.1, size * 1.6));
     camera.near = size / 100;
     camera.far = size * 20;
     camera.updateProjectionMatrix();
@@ -134,6 +136,15 @@ function main() {
     document.getElementById("status").textContent = state.clips.length
       ? `${state.clips.length} clip(s): ${state.clips.join(", ")}`
       : "no clips";
+    const start = new URLSearchParams(window.location.hash.slice(1));
+    if (start.get("clip") && state.play(start.get("clip")) && start.get("t") !== null) {
+      // #clip=walk&t=0.5: that clip held at 0.5 s (a reproducible frame for a screenshot).
+      action.time = parseFloat(start.get("t")) || 0;
+      action.paused = true;
+      playButton.textContent = "play";
+      mixer.update(0);
+    }
+    if (start.get("seg") === "1") state.showSegmentation(true);
     state.ready = true;
   }, fail);
 
