@@ -50,6 +50,9 @@ class PhotoAvatarConfig:
         keypoints: 2D keypoint JSON (OpenPose BODY_25/COCO-18 'people', or COCO-17). Wins over MediaPipe.
         labels: garment label image of the photo's size (0 background, 1 skin, 2 face, 3 hair,
             4 upper, 5 lower, 6 shoes). Wins over the garment parser.
+        person: which person, when the photo holds several: an index into them left to right
+            (0, 1, ...) or a box x0,y0,x1,y1 in the photo's pixels; None: MediaPipe's choice
+            (the warning lists the people found). Not with --keypoints (they say who).
         models: folder of the completion models; None: the shipped ones.
         completion: how the texture and segmentation are completed: 'guided' (the default:
             the networks' labels with the long-sleeve and hair rules of
@@ -95,6 +98,7 @@ class PhotoAvatarConfig:
     mask: str | None = None
     keypoints: str | None = None
     labels: str | None = None
+    person: str | None = None
     models: str | None = None
     # guided, not the bare networks: on 20 held-out photos as a user (bench_novel_views, seed 31)
     # it ties them on unseen-view PSNR (12.48 vs 12.49 dB), wins on garment colour (ΔE00 9.8 vs
@@ -150,6 +154,9 @@ class PhotoAvatarConfig:
                 raise InputError(f"--completion must be one of {choices}, got {self.completion!r}") from None
         if self.animation not in ("gif", "mp4"):
             raise InputError(f"--animation must be gif or mp4, got {self.animation!r}")
+        from diffav.photo.people import parse_person
+
+        parse_person(self.person)
         return self
 
 
@@ -216,6 +223,15 @@ def gather_evidence(photo, cfg: PhotoAvatarConfig, during=None):
     if cfg.labels:
         labels, sources["labels"] = load_labels(cfg.labels, photo), "user"
     during = during or (lambda: None)
+    from diffav.photo.people import (
+        hidden_warnings,
+        parse_person,
+        people_warnings,
+        person_in_working_pixels,
+    )
+
+    if cfg.person is not None and kp is not None:
+        raise InputError(f"{cfg.keypoints}: --person picks among the people MediaPipe finds; the --keypoints file already says who")
     if mask is None or kp is None:
         need = " and ".join(n for n, v in (("a person mask", mask), ("keypoints", kp)) if v is None)
         if not mediapipe_available():  # also imports MediaPipe here: the second thread imports nothing
@@ -228,11 +244,13 @@ def gather_evidence(photo, cfg: PhotoAvatarConfig, during=None):
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="diffav-mediapipe") as pool:
-            found = pool.submit(detect_person, photo.srgb8, need, mask=mask is None)
+            found = pool.submit(detect_person, photo.srgb8, need, mask=mask is None,
+                                person=person_in_working_pixels(parse_person(cfg.person), photo), where=photo.path)
             during()
             det = found.result()
         if not det.found and kp is None:
             raise InputError(f"{photo.path}: no person found (MediaPipe found no body in the photo)")
+        warnings += people_warnings(det.people, det.person, photo)
         if kp is None:
             kp, sources["keypoints"] = det.keypoints, "mediapipe"
             if det.world_landmarks is not None:  # the same person's, for a depth term (issue 23)
@@ -242,7 +260,7 @@ def gather_evidence(photo, cfg: PhotoAvatarConfig, during=None):
     else:
         during()
     mask, w = largest_person(mask, kp, photo.scale)
-    warnings += w
+    warnings += w + hidden_warnings(mask, kp, photo)
     cut = check_person(mask, kp, photo)
     if cut:
         warnings.append(f"{photo.path}: the person is cut off by the frame ({', '.join(cut)}); going on, the missing parts come from the completion")
