@@ -97,3 +97,22 @@ def test_overlapping_captures_restore_the_terminal():
     # b held the capture while "keep 1" was written, so it went too; its own prefix survived
     assert r.stderr.splitlines() == ["diffav: but not diffav's own", "keep 2", "after"], r.stderr
     assert r.stdout.splitlines() == ["noise on stdout stays", "stdout after"], r.stdout
+
+
+def test_the_protobuf_warning_is_filtered_even_under_catch_warnings():
+    # pytest (and any catch_warnings block) resets the filters: detection re-adds its one filter,
+    # and only that one: another UserWarning still shows.
+    import warnings
+
+    import numpy as np
+
+    pytest.importorskip("mediapipe")
+    from diffav.photo.detect import detect_person
+
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        detect_person(np.full((128, 128, 3), 127, np.uint8), people=False)
+        warnings.warn("still shown", UserWarning)
+    texts = [str(w.message) for w in seen]
+    assert not [t for t in texts if "GetPrototype" in t], texts
+    assert "still shown" in texts

@@ -1,6 +1,8 @@
 """Build Anny's model cache (``~/.cache/anny`` or ``ANNY_CACHE_DIR``) for the body diffav uses,
 so that the first ``diffav demo`` or test does not pay for it. Idempotent: when the cache is
-there, this is one warm load (a second or two). Run by ``make setup``.
+there, this is one warm load (a second or two). Run by ``make setup``. Safe beside another
+build or first use of the same cache (a test, a demo): the second waits on the folder's lock and
+loads what the first built; entries appear whole or not at all (:func:`diffav.io.locks.atomic_save`).
 
     .venv/bin/python tools/build_anny_cache.py
 """

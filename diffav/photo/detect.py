@@ -70,7 +70,8 @@ def _ignore_protobuf_deprecation() -> None:
     """protobuf 4 warns on every detection that MediaPipe calls its deprecated
     ``SymbolDatabase.GetPrototype()``: that one warning, and only it, is ignored (re-added on
     each call: ``warnings.catch_warnings`` blocks, pytest's among them, reset the filters)."""
-    warnings.filterwarnings("ignore", message=r"SymbolDatabase\.GetPrototype\(\) is deprecated", category=UserWarning,
+    # Any category: protobuf 4.25 raises it as a UserWarning, other releases as a DeprecationWarning.
+    warnings.filterwarnings("ignore", message=r"SymbolDatabase\.GetPrototype\(\) is deprecated", category=Warning,
                             module=r"google\.protobuf\.symbol_database")
 
 
