@@ -113,14 +113,28 @@ class PersonEvidence:
     world_visibility: np.ndarray | None = None
 
 
-def _exif_focal_35mm(im) -> float | None:
+# 35 mm-equivalent focal lengths (mm) of real lenses; an EXIF value outside is ignored.
+EXIF_FOCAL_RANGE_MM = (5.0, 2000.0)
+
+
+def _exif_focal_35mm(im, path: str | Path = "photo") -> float | None:
+    """The EXIF FocalLengthIn35mmFilm (mm), None when absent or malformed; a value no lens has
+    (0, negative, beyond :data:`EXIF_FOCAL_RANGE_MM`, not a number) is ignored with a warning."""
     try:
         exif = im.getexif()
-        value = exif.get_ifd(0x8769).get(0xA405) or exif.get(0xA405)  # FocalLengthIn35mmFilm
-        value = float(value) if value else None
+        raw = exif.get_ifd(0x8769).get(0xA405)  # FocalLengthIn35mmFilm
+        raw = exif.get(0xA405) if raw is None else raw
+        if raw is None:
+            return None
+        value = float(raw)
     except Exception:  # malformed EXIF is common and never fatal
         return None
-    return value if value and 5.0 <= value <= 2000.0 else None
+    lo, hi = EXIF_FOCAL_RANGE_MM
+    if not (math.isfinite(value) and lo <= value <= hi):
+        log.warning("%s: EXIF 35 mm-equivalent focal length %g mm is not a lens's (%g-%g mm); ignored, the default is used",
+                    path, value, lo, hi)
+        return None
+    return value
 
 
 def _largest_divisor(w: int, h: int, limit: int, candidates=None) -> int:
@@ -151,6 +165,19 @@ def check_readable(path: Path, what: str) -> None:
         raise InputError(f"{path}: {what} cannot be read ({exc.strerror or exc})") from None
 
 
+def check_photo_file(path: str | Path) -> Path:
+    """``path`` when it is a file this process can read; else one :class:`InputError` line
+    (not found, a folder, cannot be read). Opens nothing but the file: a command checks its
+    photos with it before any heavy import."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: photo not found")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a photo")
+    check_readable(path, "photo")
+    return path
+
+
 def load_photo(path: str | Path, max_side: int = 1024) -> Photo:
     """Read a JPEG/PNG (grey, RGB, RGBA or paletted; 8 or 16 bit) the right way up (its EXIF
     Orientation applied) and scale it to at most ``max_side`` pixels on its long side.
@@ -168,12 +195,7 @@ def load_photo(path: str | Path, max_side: int = 1024) -> Photo:
 
     from PIL import Image, ImageOps, UnidentifiedImageError
 
-    path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path}: photo not found")
-    if path.is_dir():
-        raise InputError(f"{path}: is a folder, not a photo")
-    check_readable(path, "photo")
+    path = check_photo_file(path)
     try:
         with warnings.catch_warnings():
             # PIL warns from 89.5 megapixels (and raises from twice that); this job applies its
@@ -184,7 +206,7 @@ def load_photo(path: str | Path, max_side: int = 1024) -> Photo:
             w0, h0 = im.size
             if w0 * h0 > MAX_PHOTO_PIXELS:
                 raise _too_many_pixels(path, f"{w0}x{h0} = {w0 * h0 / 1e6:.0f} megapixels")
-            focal = _exif_focal_35mm(im)
+            focal = _exif_focal_35mm(im, path)
             if max(w0, h0) > max_side:
                 k = _largest_divisor(w0, h0, max(w0, h0) / max_side, (8, 4, 2))
                 if k > 1:  # JPEG only: other formats ignore draft
