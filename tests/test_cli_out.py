@@ -139,3 +139,13 @@ def test_batch_with_a_bad_out_or_a_missing_photo_is_refused_before_torch(tmp_pat
     result, lines = _refuse(str(PHOTO), str(tmp_path / "gone.png"), "--out", str(out))
     _assert_refused(result, lines, "gone.png")
     assert not out.exists()
+
+
+def test_bad_out_or_photo_refused_before_an_options_check_imports_torch(tmp_path):
+    # --completion's baselines import torch to check the name: the files come first.
+    taken = tmp_path / "taken"
+    taken.write_text("x")
+    result, lines = _refuse(str(PHOTO), "--completion", "mirror", "--out", str(taken))
+    _assert_refused(result, lines, str(taken))
+    result, lines = _refuse(str(tmp_path / "gone.jpg"), "--completion", "mirror", "--out", str(tmp_path / "o"))
+    _assert_refused(result, lines, "gone.jpg")

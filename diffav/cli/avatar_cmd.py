@@ -43,10 +43,22 @@ def avatar_command(cmd: AvatarCommand) -> int:
     if isinstance(cmd.jobs, bool) or not isinstance(cmd.jobs, int) or cmd.jobs < 1:
         raise InputError(f"--jobs must be a positive integer, got {cmd.jobs!r}")
     photos = list(cmd.photos)
+    _check_files_first(cmd.out, photos)
     if len(photos) <= 1:  # one photo: into --out itself, as always
         print(format_summary(run_photo_avatar(job_config(cmd, photos[0] if photos else ""))))
         return 0
     return _batch(cmd, photos)
+
+
+def _check_files_first(out: str, photos: list[str]) -> None:
+    """A bad --out or a missing or unreadable photo: one line now, before any option's check
+    can import torch (a --completion baseline's does) and before the job's bar is drawn."""
+    from diffav.io.atomic import check_writable_dir
+    from diffav.photo.inputs import check_photo_file
+
+    check_writable_dir(out)
+    for p in photos:
+        check_photo_file(p)
 
 
 def _batch(cmd: AvatarCommand, photos: list[str]) -> int:

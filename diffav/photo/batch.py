@@ -62,16 +62,13 @@ def batch_configs(base, photos: Sequence[str]) -> list:
     if per_photo and len(photos) > 1:
         raise InputError(f"{', '.join(per_photo)} belong to one photo: give them with a single PHOTO, not {len(photos)}")
     from diffav.io.atomic import check_writable_dir
-    from diffav.photo.inputs import check_readable
+    from diffav.photo.inputs import check_photo_file
 
     check_writable_dir(base.out)  # once, not one failure per photo
     seen: dict[str, str] = {}
     cfgs = []
     for p in photos:
-        path = Path(p)
-        if not path.is_file():
-            raise InputError(f"{p}: photo not found" if not path.exists() else f"{p}: is a folder, not a photo")
-        check_readable(path, "photo")  # a photo that is not an image fails alone, the batch going on
+        path = check_photo_file(p)  # a photo that is not an image fails alone, the batch going on
         stem = path.stem
         if stem in seen:
             raise InputError(f"{seen[stem]} and {p} would share the output folder {Path(base.out) / stem}; rename one")
