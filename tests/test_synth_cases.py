@@ -89,7 +89,7 @@ def test_same_seed_same_subject_with_cases(body, made):
 def test_open_jacket_covers_the_back_and_shows_a_light_shirt_in_front(made):
     from diffav.data.synth.garments import LAYERS
 
-    s, geom, raster, sp, layers = made["open_jacket"]
+    s, geom, _raster, sp, layers = made["open_jacket"]
     trunk = np.isin(geom.face_part[sp.faces], [geom.part_names.index("torso")])
     jacket, shirt = layers == LAYERS.index("jacket"), layers == LAYERS.index("shirt")
     back = trunk & _back(geom, sp) & (sp.points[:, 1] > geom.hip_y + 0.2 * geom.torso_length) & (sp.points[:, 1] < geom.shoulder_y - 0.02)
@@ -118,7 +118,7 @@ def test_open_jacket_covers_the_back_and_shows_a_light_shirt_in_front(made):
 def test_a_tie_lies_on_the_front_of_the_shirt(made):
     from diffav.data.synth.garments import LAYERS, tie_mask
 
-    s, geom, raster, sp, layers = made["tie"]
+    s, geom, _raster, sp, layers = made["tie"]
     tie = s.outfit["upper"]["tie"]
     shirt = layers == LAYERS.index("shirt")
     m = tie_mask(geom, sp, tie) > 0.5
@@ -134,7 +134,7 @@ def test_front_print_is_on_the_front_only_and_the_back_is_plain(made):
     from diffav.data.synth.garments import LAYERS
     from diffav.data.synth.patterns import chest_print_mask
 
-    s, geom, raster, sp, layers = made["front_print"]
+    s, geom, _raster, sp, layers = made["front_print"]
     up = s.outfit["upper"]
     assert up["texture"]["kind"] == "solid" and up["front_print"]
     top = layers == LAYERS.index("shirt")
@@ -161,13 +161,13 @@ def test_round_stripes_run_round_the_body(made):
     from diffav.data.synth.garments import LAYERS
     from diffav.data.synth.patterns import fabric_coords
 
-    s, geom, raster, sp, layers = made["round_pattern"]
+    s, geom, _raster, sp, layers = made["round_pattern"]
     owner = s.outfit.get("jacket") or s.outfit["upper"]
     spec = owner["texture"]
     assert spec["kind"] in ("stripes", "checks")
     layer_name = "jacket" if s.outfit.get("jacket") else "shirt"
     sel = layers == LAYERS.index(layer_name)
-    around, along, piece = fabric_coords(geom, sp.points, sp.faces, layer_name)
+    _around, along, piece = fabric_coords(geom, sp.points, sp.faces, layer_name)
     trunk = sel & (piece == 0)
     if spec["kind"] == "stripes":
         # Bands across the body: the colour depends on the height alone, so the front and the
@@ -188,7 +188,7 @@ def test_round_stripes_run_round_the_body(made):
 
 
 def test_long_hair_falls_over_the_back(made):
-    s, geom, raster, sp, layers = made["long_hair"]
+    s, geom, _raster, sp, layers = made["long_hair"]
     from diffav.data.synth.garments import LAYERS
 
     assert s.outfit["hair"]["length"] == "long"
@@ -203,7 +203,7 @@ def test_long_hair_falls_over_the_back(made):
 def test_hood_lies_on_the_upper_back_and_adds_bulk(made):
     from diffav.data.synth.garments import LAYERS, SurfacePoints, hood_mask
 
-    s, geom, raster, sp, layers = made["hood"]
+    s, geom, _raster, sp, layers = made["hood"]
     hood = s.outfit["hood"]
     m = hood_mask(geom, sp, hood)
     assert m.sum() > 100 and not (m & ~_back(geom, sp, 0.0)).any()
@@ -218,7 +218,7 @@ def test_hood_lies_on_the_upper_back_and_adds_bulk(made):
 
 
 def test_a_hand_in_front_of_the_torso(made, body):
-    s, geom, *_ = made["hand_front"]
+    s = made["hand_front"][0]
     sides = s.outfit["cases"]["hand_front"]["sides"]
     with torch.no_grad():
         out = body(pose=torch.from_numpy(s.pose)[None].to(body.dtype), shape=torch.from_numpy(s.shape)[None].to(body.dtype))

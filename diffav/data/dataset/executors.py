@@ -57,18 +57,24 @@ def threads_per_worker(workers: int) -> int:
     return max(1, (os.cpu_count() or 1) // max(1, workers))
 
 
-def run_tasks(tasks: list[SubjectTask], body_uv: BodyUV, opts: RunOptions) -> Iterator[SubjectResult]:
-    """Yield each task's result as it finishes (any order)."""
+def run_tasks(tasks: list, body_uv: BodyUV, opts: RunOptions, fn=None) -> Iterator[SubjectResult]:
+    """Yield each task's result as it finishes (any order).
+
+    Args:
+        fn: ``fn(task, body_uv) -> SubjectResult``, a module-level function (workers import it by
+            name) that never raises; None: :func:`~diffav.data.dataset.builder.build_subject`.
+    """
     if not tasks:
         return
+    fn = fn or build_subject
     if opts.executor == "ray":
-        yield from _run_ray(tasks, body_uv, opts)
+        yield from _run_ray(tasks, body_uv, opts, fn)
     elif opts.workers > 1 and len(tasks) > 1:
-        yield from _run_pool(tasks, body_uv, opts.workers)
+        yield from _run_pool(tasks, body_uv, opts.workers, fn)
     else:
         setup_worker()
         for task in tasks:
-            yield build_subject(task, body_uv)
+            yield fn(task, body_uv)
 
 
 # ------------------------------------------------------------------------- local process pool
@@ -82,11 +88,11 @@ def _init_pool_worker(threads: int, body_uv_file: str, level: int) -> None:
         _body_uv = BodyUV(z["parts"] if "parts" in z else None, z["layout"] if "layout" in z else None)
 
 
-def _pool_task(task: SubjectTask) -> SubjectResult:
-    return build_subject(task, _body_uv)
+def _pool_task(task: SubjectTask, fn=build_subject) -> SubjectResult:
+    return fn(task, _body_uv)
 
 
-def _run_pool(tasks: list[SubjectTask], body_uv: BodyUV, workers: int) -> Iterator[SubjectResult]:
+def _run_pool(tasks: list[SubjectTask], body_uv: BodyUV, workers: int, fn=build_subject) -> Iterator[SubjectResult]:
     """A 'spawn' pool: a fresh interpreter per worker (fork would copy Dr.Jit's threads and LLVM
     state, which is not fork-safe)."""
     import multiprocessing as mp
@@ -109,7 +115,7 @@ def _run_pool(tasks: list[SubjectTask], body_uv: BodyUV, workers: int) -> Iterat
             initializer=_init_pool_worker,
             initargs=(threads_per_worker(workers), body_uv_file, level),
         ) as pool:
-            futures = {pool.submit(_pool_task, t): t for t in tasks}
+            futures = {pool.submit(_pool_task, t, fn): t for t in tasks}
             for fut in as_completed(futures):
                 task = futures[fut]
                 try:
@@ -124,12 +130,12 @@ def _run_pool(tasks: list[SubjectTask], body_uv: BodyUV, workers: int) -> Iterat
 # ----------------------------------------------------------------------------------------- Ray
 
 
-def _ray_task(task: SubjectTask, body_uv: BodyUV, threads: int) -> SubjectResult:
+def _ray_task(task: SubjectTask, body_uv: BodyUV, threads: int, fn=build_subject) -> SubjectResult:
     setup_worker(threads)
-    return build_subject(task, body_uv)
+    return fn(task, body_uv)
 
 
-def _run_ray(tasks: list[SubjectTask], body_uv: BodyUV, opts: RunOptions) -> Iterator[SubjectResult]:
+def _run_ray(tasks: list[SubjectTask], body_uv: BodyUV, opts: RunOptions, fn=build_subject) -> Iterator[SubjectResult]:
     """One Ray task per subject (1 CPU each). Joins ``opts.address``, or starts a local cluster of
     ``opts.workers`` CPUs (shut down again afterwards)."""
     from diffav.errors import require
@@ -147,7 +153,7 @@ def _run_ray(tasks: list[SubjectTask], body_uv: BodyUV, opts: RunOptions) -> Ite
         threads = threads_per_worker(opts.workers) if not opts.address else 1
         remote = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
         ref = ray.put(body_uv)
-        pending = {remote.remote(t, ref, threads): t for t in tasks}
+        pending = {remote.remote(t, ref, threads, fn): t for t in tasks}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             for r in ready:

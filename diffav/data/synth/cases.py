@@ -103,6 +103,10 @@ def apply_cases(outfit: dict, on: set[str], rngs: dict[str, np.random.Generator]
         up["texture"] = {"kind": "solid", "colors": [base], "fabric_noise": round(float(r.uniform(0.01, 0.04)), 4),
                          "seed": int(r.integers(2**31))}
         up["chest_print"] = None
+        if o.get("jacket") and "open_jacket" not in on:
+            # An ordinary outfit's jacket would hide most of the print: the top is worn alone.
+            o["jacket"] = None
+            up["type"] = up["garment"]
         layers = []
         for k in range(1 + int(r.random() < 0.6)):  # a shape, often with a second inside it (a logo)
             c = _hsv(r) if r.random() < 0.7 else _rgb(np.asarray(base) * 0.3 if np.mean(base) > 0.5 else np.asarray(base) * 0.3 + 0.65)
