@@ -4,7 +4,9 @@ time. For each avatar folder (written by ``diffav avatar``, ``diffav demo`` or `
 - the Khronos glTF validator (npm ``gltf-validator``, tools/node): errors and warnings of
   ``avatar.glb``;
 - the export: the avatar rebuilt from the folder's maps and fit.json, then the walk clip solved
-  and the rigged GLB with it written (median of 3, in this process, the body loaded);
+  and the rigged GLB with it written (median of 3 after a warm-up, in this process, the body
+  loaded, torch on one thread as the avatar job runs it); wall and CPU seconds, and the load
+  average, since the machine is shared;
 - headless Chromium (Debian's ``chromium``): ``diffav view``'s page from ``file://``, a
   screenshot in the fitted pose (the avatar's pixels: those off the page's grey background) and
   two of the walk clip, held at 0 s and at 0.8 s (``#clip=walk&t=...``), which must differ;
@@ -53,24 +55,36 @@ def validate(glb: Path) -> dict:
 
 def export_timing(folder: Path, repeats: int = 3) -> dict:
     """Seconds to solve the walk clip, and to write the rigged GLB with it (medians)."""
+    import os
+
+    import torch
+
     from diffav.anim.clips import walk_clip
     from diffav.avatar.export import glb_bytes
     from diffav.body import default_body
     from diffav.edit.folder import read_avatar
     from diffav.edit.writer import build_avatar
+    from diffav.fit.loop import torch_threads
 
     body = default_body()
     avatar = build_avatar(body, read_avatar(folder))
-    solve, write = [], []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        clip = walk_clip(body, avatar.pose, avatar.shape)
-        t1 = time.perf_counter()
-        data = glb_bytes(avatar, body=body, clips=[clip])
-        write.append(time.perf_counter() - t1)
-        solve.append(t1 - t0)
-    return {"walk_solve_s": statistics.median(solve), "glb_write_s": statistics.median(write), "keys": len(clip.poses),
-            "texture": int(avatar.texture.shape[0]), "glb_bytes": len(data)}
+    walk_clip(body, avatar.pose, avatar.shape)  # warm-up: first calls of roma's and Anny's kernels
+    solve, write, solve_cpu, write_cpu = [], [], [], []
+    with torch_threads(1):
+        threads = torch.get_num_threads()
+        for _ in range(repeats):
+            t0, c0 = time.perf_counter(), time.process_time()
+            clip = walk_clip(body, avatar.pose, avatar.shape)
+            t1, c1 = time.perf_counter(), time.process_time()
+            data = glb_bytes(avatar, body=body, clips=[clip])
+            write.append(time.perf_counter() - t1)
+            write_cpu.append(time.process_time() - c1)
+            solve.append(t1 - t0)
+            solve_cpu.append(c1 - c0)
+    return {"walk_solve_s": statistics.median(solve), "glb_write_s": statistics.median(write),
+            "walk_solve_cpu_s": statistics.median(solve_cpu), "glb_write_cpu_s": statistics.median(write_cpu),
+            "load_average": os.getloadavg()[0], "keys": len(clip.poses), "texture": int(avatar.texture.shape[0]),
+            "glb_bytes": len(data), "torch_threads": threads}
 
 
 def _chromium() -> str | None:
@@ -134,8 +148,11 @@ def rows_of(name: str, rec: dict) -> list[tuple]:
     passed = v["available"] and v["errors"] == v["warnings"] == 0
     rows.append(("Khronos glTF validator", f"{name}/avatar.glb", counts, "0 errors, 0 warnings", "yes" if passed else "no"))
     e = rec["export"]
-    rows.append(("rigged GLB export, one clip", f"{name}: walk {e['keys']} keys, texture {e['texture']}², {e['glb_bytes'] / 1e6:.2f} MB",
-                 f"{e['glb_write_s']:.2f} s write (+ {e['walk_solve_s']:.2f} s to solve the walk)", "< 2 s", "yes" if e["glb_write_s"] < 2 else "no"))
+    config = (f"{name}: walk {e['keys']} keys, texture {e['texture']}², {e['glb_bytes'] / 1e6:.2f} MB, "
+              f"torch on {e['torch_threads']} thread(s), load average {e['load_average']:.1f}")
+    result = (f"write {e['glb_write_s']:.2f} s wall ({e['glb_write_cpu_s']:.2f} s CPU); "
+              f"walk solve {e['walk_solve_s']:.2f} s wall ({e['walk_solve_cpu_s']:.2f} s CPU)")
+    rows.append(("rigged GLB export, one clip", config, result, "< 2 s", "yes" if e["glb_write_s"] < 2 else "no"))
     b = rec["browser"]
     if not b["available"] or "error" in b:
         rows.append(("viewer in headless Chromium", name, b.get("error", "chromium not installed"), "avatar drawn, clip plays", "no"))
