@@ -116,3 +116,10 @@ def test_the_protobuf_warning_is_filtered_even_under_catch_warnings():
     texts = [str(w.message) for w in seen]
     assert not [t for t in texts if "GetPrototype" in t], texts
     assert "still shown" in texts
+
+
+def test_a_closed_stderr_is_left_alone():
+    # A daemon with fd 2 closed: no capture, no error, stdout still written.
+    r = _run("import os; os.close(2)\nfrom diffav.core.native_output import quiet_native_output\n"
+             "with quiet_native_output():\n    os.write(1, b'in\\n')\nos.write(1, b'out\\n')")
+    assert r.returncode == 0 and r.stdout.splitlines() == ["in", "out"], (r.stdout, r.stderr)

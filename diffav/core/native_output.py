@@ -43,8 +43,11 @@ def _replay(fd: int, data: bytes, rules: list) -> None:
         if text.startswith(OWN_PREFIX) or not any(fd in streams and (drop is None or drop(text)) for streams, drop in rules):
             kept.append(line)
     out = b"".join(kept)
-    while out:
-        out = out[os.write(fd, out):]
+    try:
+        while out:
+            out = out[os.write(fd, out):]
+    except OSError:  # the terminal or pipe went away meanwhile: nothing left to tell
+        pass
 
 
 @contextlib.contextmanager
@@ -68,13 +71,25 @@ def quiet_native_output(drop: Callable[[str], bool] | None = None, streams: tupl
     with _lock:
         if _state is None:
             _flush()
-            saved = {fd: os.dup(fd) for fd in (1, 2)}
-            files = {fd: tempfile.TemporaryFile(prefix="diffav-native-") for fd in (1, 2)}  # noqa: SIM115 (closed on the last exit)
-            for fd, f in files.items():
-                os.dup2(f.fileno(), fd)
-            _state = {"saved": saved, "files": files, "depth": 0, "rules": []}
-        _state["depth"] += 1
-        _state["rules"].append((tuple(streams), drop))
+            try:
+                # Both open first: with one closed, dup() would hand out its number for the
+                # other's copy, and the redirect would then overwrite that copy.
+                os.fstat(1), os.fstat(2)
+                saved = {fd: os.dup(fd) for fd in (1, 2)}
+            except OSError:  # fd 1 or 2 closed (a daemon): nothing to keep quiet
+                saved = None
+            if saved is not None:
+                files = {fd: tempfile.TemporaryFile(prefix="diffav-native-") for fd in (1, 2)}  # noqa: SIM115 (closed on the last exit)
+                for fd, f in files.items():
+                    os.dup2(f.fileno(), fd)
+                _state = {"saved": saved, "files": files, "depth": 0, "rules": []}
+        capturing = _state is not None
+        if capturing:
+            _state["depth"] += 1
+            _state["rules"].append((tuple(streams), drop))
+    if not capturing:
+        yield
+        return
     try:
         yield
     finally:
