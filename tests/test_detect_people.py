@@ -204,3 +204,24 @@ def test_hidden_fraction_counts_the_skeleton_off_the_mask():
     kp[[15, 16], 2] = 0.1
     low, coverage = hidden_fraction(mask, kp)
     assert low == [15, 16] and 0.6 < coverage < 0.95
+
+
+def test_a_person_the_whole_photo_segmentation_misses_is_still_listed(two, monkeypatch):
+    # Pose's person is always one of the people: when the selfie model sees nobody there, its
+    # keypoints' box joins the list (in its left-to-right place).
+    from diffav.photo import detect
+
+    _, img, truth = two
+    real = detect.segment_people
+
+    def without_the_taller(srgb8):
+        p = real(srgb8).copy()
+        x0, y0, x1, y1 = truth[1]
+        p[y0:y1 + 1, x0:x1 + 1] = 0.0
+        return p
+
+    monkeypatch.setattr(detect, "segment_people", without_the_taller)
+    det = detect.detect_person(img)
+    assert len(det.people) == 2 and det.person == 1, (det.people, det.person)
+    assert _iou(det.people[0], truth[0]) > 0.8 and _iou(det.people[1], truth[1]) > 0.6
+    assert _kp_in(det.keypoints, truth[1])
