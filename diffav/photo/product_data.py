@@ -10,6 +10,7 @@ executors (:func:`diffav.data.dataset.executors.run_tasks`: in process, a spawn 
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from dataclasses import asdict, dataclass
@@ -56,6 +57,19 @@ def _body():
 
         _BODY = default_body()
     return _BODY
+
+
+@contextlib.contextmanager
+def _quiet(name: str):
+    """Hold a logger's warnings back for a while (a build of thousands of photos would print
+    the same few warnings thousands of times; each sample keeps its own)."""
+    logger = logging.getLogger(name)
+    old = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(old)
 
 
 def build_sample(task: ProductTask, _body_uv=None) -> SubjectResult:
@@ -132,7 +146,8 @@ def _write_sample(task: ProductTask, subj, shot, tmp: Path, h: str, t0: float) -
             setattr(job, k, getattr(cfg, k))
     photo = load_photo(job.photo, job.max_side)
     try:
-        evidence = gather_evidence(photo, job)
+        with _quiet("diffav.photo.pipeline"):  # its warnings ("cut off by the frame") go to fit.json
+            evidence = gather_evidence(photo, job)
     except InputError as exc:
         # The job refuses this photo (no person found): a user would get that error, the
         # completion nothing to learn from. Recorded, so that a rerun does not try again.
