@@ -4,7 +4,7 @@ sheets of the back views (truth | each method), on the fitted body and texture o
 
     .venv/bin/python eval/bench_novel_views.py [--quick] [--subjects 20] [--first 0] [--seed 31] [--res 384]
         [--methods guided,model,prior,mirror] [--reference guided] [--no-ceiling] [--work DIR]
-        [--out BENCHMARKS.md] [--sheet eval_out/bench_novel_views/back_views.png] [--release]
+        [--out BENCHMARKS.md] [--sheet eval_out/bench_novel_views/back_views.png] [--release] [--keys FIT_KEY/REC_KEY]
 
 Seeds. Subjects are indices 0..N-1 of one generator seed, each seed with one use fixed in advance:
 
@@ -85,7 +85,9 @@ views and samples): a record of other code is never reused. Two keys: the photos
 one that leaves out what they cannot depend on (:data:`NOT_IN_THE_FIT`: the completion, avatar,
 edit, animation and CLI code, the completion models), the scored records under one over all of
 it; the report's own code is in neither. A run that changes the code midway (another
-checkout's edits) would mix them: the keys are taken once, at the start.
+checkout's edits) would mix them: the keys are taken once, at the start. ``--keys`` reports the
+records of the keys a section names, computing nothing (it stops at the first one missing): the
+table is rebuilt, never the records.
 """
 
 from __future__ import annotations
@@ -524,6 +526,8 @@ def main():
     ap.add_argument("--methods", default=",".join(DEFAULT_METHODS), help=f"comma-separated, of {', '.join(METHODS)}")
     ap.add_argument("--reference", default="guided", help="the method the others are paired against (and the ceiling's geometry)")
     ap.add_argument("--no-ceiling", action="store_true", help="skip the geometry ceiling (the true texture on the fitted body)")
+    ap.add_argument("--keys", default=None, metavar="FIT_KEY/REC_KEY",
+                    help="report the records of these keys (a section names them) and compute nothing: every record must exist")
     ap.add_argument("--work", default=str(ROOT / "eval_out" / "bench_novel_views"), help="finished runs are kept here (resume)")
     ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
     ap.add_argument("--note", default="", help="added to the machine line (e.g. what else was running)")
@@ -555,12 +559,15 @@ def main():
     from diffav.render.outputs import contact_sheet
 
     completer = Completer.load(shipped_models_dir())
-    fit_key = cache_key({"seed": args.seed, "res": args.res, "photo_spp": 32, "uv_res": completer.uv_res}, files=("bench_photo.py",),
-                        functions=(subject_config, outfit_kinds, outdoor_backdrop, outdoor_photo, true_joints, fit_subject),
-                        exclude=NOT_IN_THE_FIT)
-    rec_key = cache_key({"yaws": UNSEEN_YAWS, "check_res": CHECK_RES, "check_spp": CHECK_SPP, "min_pixels": MIN_PIXELS, "keep": KEEP},
-                        functions=(avatar_masks, garment_delta_e, survival, complete_avatar, uv_unseen_scores, fitted_views, run_one,
-                                   run_ceiling), parent=fit_key)
+    if args.keys:
+        fit_key, _, rec_key = args.keys.partition("/")
+    else:
+        fit_key = cache_key({"seed": args.seed, "res": args.res, "photo_spp": 32, "uv_res": completer.uv_res}, files=("bench_photo.py",),
+                            functions=(subject_config, outfit_kinds, outdoor_backdrop, outdoor_photo, true_joints, fit_subject),
+                            exclude=NOT_IN_THE_FIT)
+        rec_key = cache_key({"yaws": UNSEEN_YAWS, "check_res": CHECK_RES, "check_spp": CHECK_SPP, "min_pixels": MIN_PIXELS, "keep": KEEP},
+                            functions=(avatar_masks, garment_delta_e, survival, complete_avatar, uv_unseen_scores, fitted_views, run_one,
+                                       run_ceiling), parent=fit_key)
     key = f"{fit_key}/{rec_key}"
     diffav.set_backend()
     body = default_body()
@@ -577,6 +584,8 @@ def main():
         cached = info_path.is_file() and all((rw / m / "record.json").is_file() for m in names)
         if cached:
             info = json.loads(info_path.read_text())
+        elif args.keys:
+            fail(f"{rw}: no records of every method ({', '.join(names)}) under --keys {args.keys}; run without --keys to compute them")
         else:
             srgb8, sp = outdoor_photo(body, args.seed, i, args.res)
             (sw / "input").mkdir(parents=True, exist_ok=True)
@@ -724,6 +733,14 @@ def fit_rows(row, m, rs, cfg, kinds, yaw_keys, back) -> None:
         row(f"[{m}] garment consistency, worst label: ΔE of unseen vs seen median | chroma-spread ratio", cfg + " (no ground truth)",
             f"{stat([g['worst_delta_e']['value'] for g in gc], '{:.1f}')} | {stat([g['worst_spread']['value'] for g in gc])}; worst: "
             + ", ".join(f"{k} ×{v}" for k, v in sorted(worst.items())))
+        # the targets bound each subject's largest shift and largest spread (the worst-label
+        # spread above is the one furthest from 1, a flat print's 0.1 before a rainbow's 1.6)
+        top_de = [max(v["delta_e"] for v in g["labels"].values()) for g in gc]
+        top_sp = [max(v["spread"] for v in g["labels"].values()) for g in gc]
+        row(f"[{m}] garment consistency, each subject's largest ΔE | largest spread, any label", cfg + " (no ground truth)",
+            f"{stat(top_de, '{:.1f}')} | {stat(top_sp)}; subjects within 8 ΔE and 1.5: "
+            f"{sum(d <= 8 and s <= 1.5 for d, s in zip(top_de, top_sp))}/{len(gc)}", "≤ 8 ΔE, ≤ 1.5",
+            "yes" if max(top_de) <= 8 and max(top_sp) <= 1.5 else "no")
         sd = [g["worst_spread_delta_e"]["value"] for g in gc if g.get("worst_spread_delta_e")]
         if sd:  # records made before the score kept both percentiles have no such field
             row(f"[{m}] garment consistency: the spread difference furthest from 0, unseen minus seen (ΔE in a*b*, 90th percentiles)",
