@@ -132,3 +132,24 @@ def test_paired_bootstrap():
     assert paired_bootstrap([])["n"] == 0
     assert paired_bootstrap(d, seed=1) != b  # the draws do depend on the seed, and only on it
     assert paired_bootstrap(d) == b
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--seed", "53"], "seed 53 is the test seed"),
+    (["--methods", "guided,nonsense"], "--methods takes"),
+    (["--reference", "mirror", "--methods", "guided,model"], "--reference 'mirror' is not one of --methods"),
+])
+def test_bench_refuses_the_test_seed_and_bad_methods_on_one_line(args, says):
+    """The bench's test seed is scored once per release, with --release only; bad input is one
+    line and exit 2, before anything is loaded or written."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    p = subprocess.run([sys.executable, str(root / "eval" / "bench_novel_views.py"), *args, "--out", "/nonexistent/B.md"],
+                       check=False, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and says in lines[0], p.stderr
+    assert "Traceback" not in p.stderr
