@@ -18,7 +18,8 @@ Seeds. Subjects are indices 0..N-1 of one generator seed, each seed with one use
   segmentation, displacement) were trained on ``diffav synth`` seed 0 (scans 0-399, the
   dataset build's own seed 0 in the model card, 1 in train/README.md's recipe), the garment
   parser on dataset views (train/train_parser.py), the texture prior on seed 41, the length
-  network on seed 14; guided was tuned on seed 30; bench_photo.py uses seed 29 (also the
+  network on seed 14; guided was tuned on seed 30, the photo refinement on seed 1 (and seed 30's
+  photos); bench_photo.py uses seed 29 (also the
   prior's held-out evaluation), bench_register.py seed 11 (train/README.md,
   diffav/assets/models/MODEL_CARD.md).
 
