@@ -30,11 +30,12 @@ PRESETS["texture-prior"] = TrainConfig(stage="texture_prior", weights=LossWeight
 # The learned completion (issue 26, ``--completion learned``): the structural prior + a residual
 # with four Fast Fourier Convolution blocks at the bottleneck (diffav.completion.residual_generator),
 # on labels, prior sources and coordinates. L1 + DSSIM + ΔE00 (weighted 1: a 10 ΔE00 error costs
-# about what an L1 of 0.1 does) + the critic at a tenth of the paper's weight (it is a third of a
-# step's time on a CPU; a residual over copied texels has less to invent than a texture). Width 16
-# at 128² UV: the shipped networks' size, what two shared cores train in hours (see the model card).
+# about what an L1 of 0.1 does). No critic on the CPU: on the shared 2-core machine (load 12-15,
+# one torch thread, 128², batch 4) a step took 70 s with it at weight 0.1 (its gradient penalty's
+# double backward) against 3.0 s without; the -gpu preset trains with it. Width 16 at 128² UV:
+# the shipped networks' size, what two shared cores train in hours (see the model card).
 PRESETS["texture-residual"] = TrainConfig(stage="texture_residual", width=16, n_down=3, n_res=4, res_blocks="ffc",
-                                          weights=LossWeights(gan=0.1, l1=100.0, dssim=50.0, delta_e=1.0), steps=20_000,
+                                          weights=LossWeights(gan=0.0, l1=100.0, dssim=50.0, delta_e=1.0), steps=20_000,
                                           batch_size=4, lr=2e-4, ckpt_every=100, image_every=500, threads=1)
 for _stage in list(PRESETS):
     PRESETS[f"{_stage}-tiny"] = replace(PRESETS[_stage], **_TINY)
@@ -55,7 +56,9 @@ PRESETS["texture-prior-gpu"] = replace(PRESETS["texture-prior-gpu"], init_from=N
 # The GPU run of the learned completion: wider, the paper's critic weight, bigger batches, all threads.
 PRESETS["texture-residual-gpu"] = replace(PRESETS["texture-residual-gpu"], n_res=6, batch_size=16, threads=0,
                                           weights=replace(PRESETS["texture-residual"].weights, gan=1.0))
-PRESETS["texture-residual-tiny"] = replace(PRESETS["texture-residual-tiny"], prior_segmentation="gt", threads=0)
+# (the smoke test runs the critic too, so the GPU preset's path is covered)
+PRESETS["texture-residual-tiny"] = replace(PRESETS["texture-residual-tiny"], prior_segmentation="gt", threads=0,
+                                           weights=replace(PRESETS["texture-residual"].weights, gan=0.1))
 PRESETS["length-tiny"] = replace(PRESETS["length"], **{**_TINY, "image_every": 10**9}, max_minutes=0.0)
 
 
