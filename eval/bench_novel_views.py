@@ -43,7 +43,8 @@ and are cached under ``--work``; every method then completes the same partial ma
 assembled and given the photo's colours as the job does (:func:`complete_avatar`); the re-render,
 export and animations, which do not change the avatar, are skipped. METHODS: ``guided`` (the
 default: the networks held to the structural prior by rules, :mod:`diffav.completion.guided`),
-``model`` (the networks alone) and the baselines ``mirror``, ``telea``, ``mean-part``, ``prior``.
+``model`` (the networks alone), ``learned`` (the structural prior corrected by the residual
+generator, :mod:`diffav.completion.residual`, off by default) and the baselines ``mirror``, ``telea``, ``mean-part``, ``prior``.
 
 Scores, in the views the photo never saw (photo + 90, 135, 180, 225, 270 degrees), at 256², 16 spp:
 
@@ -118,7 +119,7 @@ CHECK_RES, CHECK_SPP = 256, 16  # as bench_photo's truth_checks
 COLOUR_LABELS = ("skin", "hair", "upper", "lower", "shoes")
 MIN_PIXELS = 50
 KEEP = 0.9  # a long sleeve / trouser leg "survives" when at least this share of its texels stays labelled
-METHODS = ("model", "guided", "mirror", "telea", "mean-part", "prior")
+METHODS = ("model", "guided", "learned", "mirror", "telea", "mean-part", "prior")
 DEFAULT_METHODS = ("guided", "model", "prior", "mirror")
 CEILING = "ceiling"  # the true texture on the fitted body: a row, not a --completion
 VALIDATION_SEED = 31
