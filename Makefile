@@ -52,6 +52,8 @@ demo: setup
 test: setup
 	$(VENV)/bin/lint-imports
 	$(PY) -m pytest -q tests
+	@# Other CPUs take other kernel paths: the float comparisons again on torch's scalar ones.
+	ATEN_CPU_CAPABILITY=default $(PY) -m pytest -q -m float_sensitive tests
 
 bench: setup
 	$(PY) eval/bench_render.py

@@ -6,6 +6,9 @@ import torch
 
 from diffav.body import COCO17_NAMES, PART_NAMES
 
+# Float comparisons: make test runs these again under torch's scalar kernels (ATEN_CPU_CAPABILITY=default).
+pytestmark = pytest.mark.float_sensitive
+
 
 def test_topology_and_buffers(body):
     assert body.faces.shape == (27420, 3) and body.faces.dtype == torch.int64

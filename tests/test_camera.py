@@ -17,6 +17,9 @@ from diffav.render.camera import (
     turntable_rig,
 )
 
+# Float comparisons: make test runs these again under torch's scalar kernels (ATEN_CPU_CAPABILITY=default).
+pytestmark = pytest.mark.float_sensitive
+
 
 def _marker(centre, radius=0.05):
     s = trimesh.creation.icosphere(subdivisions=3, radius=radius)

@@ -8,6 +8,9 @@ import numpy as np
 import pytest
 import torch
 
+# Float comparisons: make test runs these again under torch's scalar kernels (ATEN_CPU_CAPABILITY=default).
+pytestmark = pytest.mark.float_sensitive
+
 
 def test_one_projection_for_numpy_and_torch():
     from diffav.render.camera import RigConfig, orbit_camera, project_points

@@ -11,6 +11,9 @@ import torch
 
 from diffav.core import metrics as mt
 
+# Float comparisons: make test runs these again under torch's scalar kernels (ATEN_CPU_CAPABILITY=default).
+pytestmark = pytest.mark.float_sensitive
+
 
 def test_psnr_convention():
     rng = np.random.default_rng(0)

@@ -188,6 +188,7 @@ def test_rgba_cut_out_serves_as_mask(tmp_path):
 # ------------------------------------------------------------------------------ fit
 
 
+@pytest.mark.float_sensitive
 def test_fit_recovers_synthetic_body_and_camera(synth, fitted, body):
     """Tolerances: keypoints within 2 px (192-px photo); silhouette IoU >= 0.9 after the
     silhouette stage and better than before it; the body's orientation relative to the camera
@@ -221,6 +222,7 @@ def _summation_bound(n: int, magnitude: float, dtype: torch.dtype) -> float:
     return n * u / (1 - n * u) * magnitude
 
 
+@pytest.mark.float_sensitive
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32], ids=["float64", "float32"])
 def test_closed_form_body_terms_match_the_full_forward(body, body64, dtype):
     """The fit's keypoint model and the surface phase's offset directions
@@ -270,7 +272,7 @@ def test_closed_form_body_terms_match_the_full_forward(body, body64, dtype):
     off = (torch.randn(1, body.num_vertices, 3, generator=g) * 0.01).to(dtype).requires_grad_(True)
     ref = body(pose=pose, shape=shape, offsets=off)
     v, j = KeypointModel(body).with_vertices(pose, shape, off)
-    assert float((ref.vertices - v).abs().max()) < vertex_bound and float((ref.joints - j).abs().max()) < joint_bound
+    assert float((ref.vertices - v).detach().abs().max()) < vertex_bound and float((ref.joints - j).detach().abs().max()) < joint_bound
     assert float((posed_vertices(body, pose, shape, off) - v).abs().max()) == 0
     wv = torch.randn(v.shape, generator=g).to(dtype)
     want = torch.autograd.grad((ref.vertices * wv).sum() + (ref.joints * w).sum(), (pose, shape, off))

@@ -26,6 +26,9 @@ from diffav.uv import (
     vertex_normals,
 )
 
+# Float comparisons: make test runs these again under torch's scalar kernels (ATEN_CPU_CAPABILITY=default).
+pytestmark = pytest.mark.float_sensitive
+
 # ------------------------------------------------------------------------------------ meshes
 
 
