@@ -109,6 +109,7 @@ MODULES = {
     "register": "diffav.cli.register_cmd",
     "edit": "diffav.cli.edit_cmd",
     "view": "diffav.cli.view_cmd",
+    "import-texture": "diffav.cli.import_texture_cmd",
 }
 DESCRIPTION = (
     "diffav: 360-degree textured avatars in a body model's UV space, rendered with Mitsuba 3. "
