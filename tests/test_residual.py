@@ -201,3 +201,23 @@ def test_completion_learned_in_the_photo_job(tiny_models, ctx64, tmp_path, monke
     PhotoAvatarConfig(photo="x.png", out=str(tmp_path / "o"), completion="learned").validate()
     with pytest.raises(InputError, match="--completion must be one of"):
         PhotoAvatarConfig(photo="x.png", out=str(tmp_path / "o"), completion="learnt").validate()
+
+
+def test_a_committed_export_continues_and_its_steps_add_up(completion_data, tmp_path):
+    import json
+
+    from diffav.completion.model import StageModel
+    from diffav.completion.training import train_stage
+
+    cfg = replace(PRESETS["texture-residual-tiny"], weights=replace(PRESETS["texture-residual-tiny"].weights, gan=0.0))
+    train_stage(cfg, completion_data, tmp_path / "a", progress=False)
+    first = tmp_path / "a" / "texture_residual.safetensors"
+    assert StageModel.load(first).meta["total_steps"] == 2
+    # a later session: no optimiser state, only the committed fp16 generator
+    s = train_stage(replace(cfg, init_from=str(first), steps=3), completion_data, tmp_path / "b", progress=False)
+    m = StageModel.load(tmp_path / "b" / "texture_residual.safetensors")
+    assert s["steps"] == 3 and m.meta["steps"] == 3 and m.meta["total_steps"] == 5
+    # ... and resuming that run keeps the count
+    train_stage(replace(cfg, init_from=str(first), steps=4), completion_data, tmp_path / "b", progress=False)
+    assert StageModel.load(tmp_path / "b" / "texture_residual.safetensors").meta["total_steps"] == 6
+    assert json.loads((tmp_path / "b" / "texture_residual.train.json").read_text())["steps"] == 4

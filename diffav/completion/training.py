@@ -358,7 +358,9 @@ def train_stage(cfg: TrainConfig, data: str | Path, out: str | Path, *, ctx: UVC
     G.check_size(res, res)
     opt_g = torch.optim.Adam(G.parameters(), cfg.lr, betas=cfg.betas)
     opt_d = torch.optim.Adam(D.parameters(), cfg.lr, betas=cfg.betas)
-    step, elapsed_before = 0, 0.0
+    # init_steps: the steps a same-stage generator given by init_from had (a committed fp16
+    # export continued in a later session): exported as total_steps, so training adds up.
+    step, elapsed_before, init_steps = 0, 0.0, 0
     ckpt = checkpoint_path(out, cfg.stage)
     if ckpt.is_file():
         state = load_checkpoint(ckpt, cfg)
@@ -367,10 +369,11 @@ def train_stage(cfg: TrainConfig, data: str | Path, out: str | Path, *, ctx: UVC
         opt_g.load_state_dict(state["opt_g"])
         opt_d.load_state_dict(state["opt_d"])
         step, elapsed_before = int(state["step"]), float(state["elapsed"])
+        init_steps = int(state.get("init_steps", 0))
         if d.main:
             log.warning("resuming %s from step %d (%s)", cfg.stage, step, ckpt)
     elif cfg.init_from:
-        _initialise(G, cfg.init_from, cfg.stage, d)
+        init_steps = _initialise(G, cfg.init_from, cfg.stage, d)
     _broadcast(G, d)
     _broadcast(D, d)
 
@@ -407,7 +410,7 @@ def train_stage(cfg: TrainConfig, data: str | Path, out: str | Path, *, ctx: UVC
             return
         save_checkpoint(ckpt, {
             "format": CKPT_FORMAT, "network": json.dumps(cfg.network_dict()), "config": json.dumps(asdict(cfg)),
-            "step": step, "elapsed": elapsed_before + time.perf_counter() - t0,
+            "step": step, "elapsed": elapsed_before + time.perf_counter() - t0, "init_steps": init_steps,
             "G": G.state_dict(), "D": D.state_dict(), "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(),
             "torch_rng": torch.get_rng_state(),
         })
@@ -415,7 +418,7 @@ def train_stage(cfg: TrainConfig, data: str | Path, out: str | Path, *, ctx: UVC
         last_ckpt = time.perf_counter()
 
     def export(at: int):
-        meta = {"steps": at, "wall_time_s": round(elapsed_before + time.perf_counter() - t0, 1), "data": str(data),
+        meta = {"steps": at, "total_steps": init_steps + at, "wall_time_s": round(elapsed_before + time.perf_counter() - t0, 1), "data": str(data),
                 "samples": n, "uv_res": res, "processes": d.world, "config": asdict(cfg), "last_losses": losses}
         StageModel(cfg.stage, res, G, meta).save(out / f"{cfg.stage}.safetensors")
 
@@ -487,8 +490,10 @@ def train_stage(cfg: TrainConfig, data: str | Path, out: str | Path, *, ctx: UVC
     return summary
 
 
-def _initialise(G: torch.nn.Module, source: str, stage: str, d: Dist) -> None:
-    """Seed a new run's generator from a trained one (``shipped:<stage>`` or a .safetensors path)."""
+def _initialise(G: torch.nn.Module, source: str, stage: str, d: Dist) -> int:
+    """Seed a new run's generator from a trained one (``shipped:<stage>`` or a .safetensors path).
+    Returns the steps that generator had been trained for when it is of the same stage (its
+    ``total_steps``), else 0."""
     from diffav.io.weights import read_weights
 
     path = shipped_models_dir() / f"{source.split(':', 1)[1]}.safetensors" if source.startswith("shipped:") else Path(source)
@@ -500,6 +505,13 @@ def _initialise(G: torch.nn.Module, source: str, stage: str, d: Dist) -> None:
     counts = init_from_generator(G, {k: v.float() if v.is_floating_point() else v for k, v in sd.items()}, skip=skip)
     if d.main:
         log.warning("generator initialised from %s: %d tensors copied, %d widened, %d left as initialised", path, counts["copied"], counts["padded"], counts["kept"])
+    if md.get("stage") != stage:
+        return 0
+    try:
+        meta = json.loads(md.get("meta", "{}"))
+        return int(meta.get("total_steps", meta.get("steps", 0)))
+    except (TypeError, ValueError):
+        return 0
 
 
 def _tensorboard(folder: Path):
