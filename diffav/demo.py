@@ -77,8 +77,12 @@ class DemoSettings:
 
     Attributes:
         out: output folder.
-        seed: seed of the synthetic subject (and of its photo's lighting).
-        index: subject number within the seed ('diffav synth scans' draws subject INDEX of SEED the same way).
+        seed: seed of the synthetic subject (and of its photo's lighting). The default, 29, is
+            held out: no model was trained on it and nothing was tuned on it (the shipped
+            networks saw seed 0; see eval/bench_novel_views.py for every seed's one use).
+        index: subject number within the seed ('diffav synth scans' draws subject INDEX of SEED
+            the same way). The default, 2, wears a front-only chest print: what a completion
+            must not copy onto the back.
         models: folder holding texture/segmentation/displacement.safetensors; omit for the shipped models.
         oracle: give the photo job the ground truth's mask, keypoints, garment labels and focal length instead of MediaPipe, the garment parser and the default focal length (an upper bound; the report says "oracle").
         refine: refine the avatar against its photo (the photo job's --refine; about 30 s more).
@@ -98,8 +102,8 @@ class DemoSettings:
     """
 
     out: str = "demo_out"
-    seed: int = 0
-    index: int = 0
+    seed: int = 29
+    index: int = 2
     models: str | None = None
     oracle: bool = False
     refine: bool = False

@@ -2,7 +2,7 @@
 loading, the synthetic photo, the whole photo -> avatar job on it as a user's photo, the
 comparison with the ground truth), timed from outside. Appends a dated section to BENCHMARKS.md.
 
-    .venv/bin/python eval/bench_demo.py [--models DIR] [--seed 0] [--oracle] [--benchmarks BENCHMARKS.md]
+    .venv/bin/python eval/bench_demo.py [--models DIR] [--seed 29] [--oracle] [--benchmarks BENCHMARKS.md]
 
 ``--oracle`` also runs ``diffav demo --oracle`` (the ground truth's mask, keypoints, labels and
 focal length given to the same job) on the same subject, for the gap between the two.
@@ -115,7 +115,7 @@ def models_meta(models: str | None) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--models", default=None, help="model folder (default: the shipped models)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=29, help="the demo's default: held out from training and tuning")
     ap.add_argument("--oracle", action="store_true", help="also run the demo with --oracle")
     ap.add_argument("--benchmarks", default=str(ROOT / "BENCHMARKS.md"))
     a = ap.parse_args(argv)
