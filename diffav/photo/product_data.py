@@ -37,6 +37,7 @@ from diffav.errors import DiffavError, InputError
 log = logging.getLogger(__name__)
 
 _BODY = None  # one body per worker process
+_MANIFEST_EVERY = 10  # results between rewrites of the manifest during a build
 
 
 @dataclass
@@ -212,6 +213,10 @@ def build_product_dataset(out: str | Path, cfg: ProductConfig, opts) -> dict:
             bar.update(1)
             if r.status == "failed":
                 bar.write(f"diffav: sample failed: {r.message}")
+            if r.status == "done" and len(results) % _MANIFEST_EVERY == 0:
+                # A long build's finished samples can be trained on before it ends (the manifest
+                # is rewritten whole, atomically, from the samples on disk).
+                assemble_manifest(out_dir, names, cfg.hash())
     lines, missing, rejected = assemble_manifest(out_dir, names, cfg.hash())
     by = {k: [r for r in results if r.status == k] for k in ("done", "skipped", "failed")}
     built = [r for r in by["done"] if r.samples]
