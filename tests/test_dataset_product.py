@@ -136,6 +136,7 @@ def test_missing_samples_read_by_training_one_line_exit_2(built, tmp_path, capsy
 
 @pytest.mark.parametrize("args, needle", [
     (["--product.seed", "31"], "validation"),
+    (["--product.seed", "53"], "test seed"),
     (["--product.uv-res", "0"], "--uv-res"),
     (["--product.width", "64"], "--width"),
     (["--scans", "x"], "--scans is not used"),

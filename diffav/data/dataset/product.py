@@ -64,8 +64,9 @@ SETTINGS = "product.json"
 SAMPLES = "samples"
 DONE = "sample.json"
 # Seeds the benchmarks score on: a training build must not draw its subjects from them.
-RESERVED_SEEDS = {31: "bench_novel_views' validation seed", 29: "bench_photo's subjects", 1: "the refinement's tuning seed",
-                  30: "the refinement's tuning photos"}
+# (eval/ is not a package: bench_novel_views' VALIDATION_SEED and TEST_SEED are repeated here.)
+RESERVED_SEEDS = {31: "bench_novel_views' validation seed", 53: "bench_novel_views' test seed (scored once per release)",
+                  29: "bench_photo's subjects and the demo's", 1: "the refinement's tuning seed", 30: "guided's and the refinement's tuning photos"}
 # What a sample's manifest line points at, by the names CompletionDataset reads.
 INPUT_FILES = {
     "photo": "photo.png", "person_mask": "person_mask.png", "occluder_mask": "occluder_mask.png", "mask": "mask.png",
@@ -83,7 +84,7 @@ class ProductConfig:
     Attributes:
         n: samples to build (sample i is subject start + i of the seed).
         start: the first subject index.
-        seed: the subjects' seed; a training seed (31, bench_novel_views' validation seed, and 29, 30 and 1 are refused).
+        seed: the subjects' seed; a training seed (31 and 53, bench_novel_views' validation and test seeds, and 29, 30 and 1 are refused).
         preset: synth preset of the subjects ('product' mixes in the cases the job gets wrong).
         uv_res: side of the partial maps and of the targets, texels.
         texture_res: side of the subject's texture the photo is rendered with, texels.
