@@ -109,7 +109,6 @@ MODULES = {
     "register": "diffav.cli.register_cmd",
     "edit": "diffav.cli.edit_cmd",
     "view": "diffav.cli.view_cmd",
-    "export": "diffav.cli.export_cmd",
     "import-texture": "diffav.cli.import_texture_cmd",
 }
 DESCRIPTION = (
@@ -120,7 +119,7 @@ DESCRIPTION = (
     "'diffav eval completion --help' (networks vs baselines on held-out subjects), 'diffav register "
     "--help' (a scan -> registered subject folder), 'diffav avatar --help' (a real photo -> avatar), "
     "'diffav edit --help' (an avatar with a new garment texture, another avatar's garment, or new sleeve and trouser lengths), "
-    "'diffav view --help' (an avatar's rigged GLB in one HTML page) and 'diffav export --help' (its texture in another mesh's UV layout)."
+    "and 'diffav view --help' (an avatar's rigged GLB in one HTML page)."
 )
 
 
