@@ -280,3 +280,17 @@ def test_validator_catches_a_broken_file(avatar, body, tmp_path):
     (report,) = _validate([tmp_path / "broken.glb"])
     assert report["numErrors"] + report["numWarnings"] > 0
     assert any("WEIGHTS" in m["code"] for m in report["messages"]), report["messages"][:5]
+
+
+def test_unknown_pose_is_one_error(body, avatar, tmp_path):
+    from diffav.anim.clips import avatar_clips
+
+    with pytest.raises(InputError, match="no-such-pose"):
+        avatar_clips(body, avatar.pose, avatar.shape, repose="no-such-pose")
+    frames = tmp_path / "wave.json"
+    poses = np.zeros((3, body.num_joints, 3))
+    poses[1, 5] = (0.3, 0.0, 0.0)
+    frames.write_text(json.dumps({"frames": poses.tolist()}))
+    _, wave = avatar_clips(body, avatar.pose, avatar.shape, repose=str(frames))
+    assert wave.name == "wave" and len(wave.poses) == 4  # the three frames as given, then the first again
+    np.testing.assert_array_equal(wave.poses[[0, 3]], poses[[0, 0]].astype(np.float32))
