@@ -247,6 +247,16 @@ def sample_texels(corr: Correspondence, texture: np.ndarray | None = None, label
     return tex, lab
 
 
+def with_gutter(uv_map: np.ndarray, mesh: LayoutMesh, pixels: int = 2) -> np.ndarray:
+    """``uv_map`` (H, W[, C]) in ``mesh``'s layout with the texels off its layout within
+    ``pixels`` of it set from their nearest layout texel: a lookup at an island's border (a
+    nearest label, a bilinear colour) then never reads what lies off the layout."""
+    from diffav.uv import dilate_map, rasterize_uv
+
+    mask = np.asarray(rasterize_uv(mesh.uv, mesh.uv_faces, uv_map.shape[:2]).mask)
+    return np.asarray(dilate_map(np.asarray(uv_map), mask, pixels)) if mask.any() else np.asarray(uv_map)
+
+
 def distance_stats(distance: np.ndarray) -> dict:
     """{median, p95, max, mean} of distances (metres) in millimetres, 0.01 mm."""
     if distance.size == 0:
@@ -391,7 +401,7 @@ def export_layout(avatar_dir: str | Path, target: str | Path, size: int = 1024, 
     corr = correspond(tgt, surf, size)
     _check_on_body(corr, str(target), surf.path, max_distance, min_coverage)
     near = corr.distance <= max_distance
-    tex_n, lab_n = sample_texels(corr, maps.export_texture, maps.segmentation)
+    tex_n, lab_n = sample_texels(corr, with_gutter(maps.export_texture, surf), with_gutter(maps.segmentation, surf))
     tex = np.zeros((size, size, 3), np.float32)
     seg = np.zeros((size, size), np.uint8)
     baked = corr.near(max_distance)
@@ -491,7 +501,7 @@ def import_texture(texture: str | Path, source: str | Path, avatar_dir: str | Pa
         raise InputError(f"unknown --pose {pose!r}; choose one of {', '.join(POSES)}")
     maps = read_avatar(avatar_dir)
     src = read_layout_mesh(source)
-    tex = _read_texture(texture)
+    tex = with_gutter(_read_texture(texture), src)
     surf = avatar_surface(maps, pose, body)
     from diffav.registration.closest import MeshQuery
 
