@@ -115,7 +115,8 @@ def _add_animation(g, name: str, fps: float, times: np.ndarray, t: np.ndarray, q
                    joint_nodes: list[int], scene_t: np.ndarray) -> int:
     """One glTF animation from the joints' local translations t (N, J, 3) and rotations q
     (N, J, 4) at ``times`` (N,): a LINEAR rotation channel per joint, and a translation channel
-    for the root and for any joint whose translation leaves the scene's ``scene_t`` (J, 3)
+    for the root (constant for Anny, but a clip that names the root's place leaves nothing to
+    an earlier clip) and for any joint whose translation leaves the scene's ``scene_t`` (J, 3)
     (Anny's bone deltas are rotations, so none does)."""
     n, J = len(times), len(joint_nodes)
     key_input = g.accessor(times, bounds=True)

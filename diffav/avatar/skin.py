@@ -12,8 +12,9 @@ with ``P_i`` bone i's rest pose and ``W_i`` its posed pose (Anny's forward kinem
 node's world matrix and ``B_i`` its inverse bind matrix. So the bind mesh is the clothed rest mesh
 in the world frame (``C v_anny``), ``B_i = (C P_i)^-1`` and ``J_i = G C W_i``: the joint's local
 matrix is ``J_p^-1 J_i``, the root's ``J_0``. Anny's bone deltas are rotations, so a joint's
-local translation is the same in every pose (Anny's ``K_c`` translation, measured equal to
-4e-8 m over poses); only the root's moves, where ``G`` turns it about the world origin.
+local translation is the same in every pose (Anny's ``K_c`` translation; measured within 2e-8 m
+over poses); the root's could move with ``G``, but Anny's forward kinematics keeps the root at
+the origin (``W_0`` has no translation), so it is 0 in every pose.
 
 Weights. Anny gives a vertex up to 9 bones (2.5 on average); glTF's ``JOINTS_0``/``WEIGHTS_0``
 hold 4, so the 4 largest are kept and renormalised (:func:`four_weights`), as Blender's and
