@@ -218,6 +218,7 @@ def build_product_dataset(out: str | Path, cfg: ProductConfig, opts) -> dict:
                 # is rewritten whole, atomically, from the samples on disk).
                 assemble_manifest(out_dir, names, cfg.hash())
     lines, missing, rejected = assemble_manifest(out_dir, names, cfg.hash())
+    mix = dataset_mix(out_dir)
     by = {k: [r for r in results if r.status == k] for k in ("done", "skipped", "failed")}
     built = [r for r in by["done"] if r.samples]
     seconds = time.perf_counter() - t0
@@ -231,12 +232,28 @@ def build_product_dataset(out: str | Path, cfg: ProductConfig, opts) -> dict:
         "missing": missing,
         "rejected": rejected,
         "failures": sorted(r.message for r in by["failed"]),
+        "mix": mix,
         "seconds": round(seconds, 3),
         "seconds_per_sample": round(float(np.mean([r.seconds for r in built])), 3) if built else None,
         "manifest": str(out_dir / "manifest.jsonl"),
     }
     write_json(out_dir / SETTINGS, summary)
     return summary
+
+
+def dataset_mix(out: Path) -> dict:
+    """How many manifest samples have each case, light, backdrop and crop (what the data holds)."""
+    import json
+    from collections import Counter
+
+    path = Path(out) / "manifest.jsonl"
+    recs = [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.is_file() else []
+    cases = Counter(c for r in recs for c in r.get("cases", {}) if c != "round_pattern_lower")
+    return {"samples": len(recs), "cases": dict(sorted(cases.items())),
+            "plain": sum(1 for r in recs if not r.get("cases")),
+            "lights": dict(sorted(Counter(r["photo"]["light"] for r in recs).items())),
+            "backdrops": dict(sorted(Counter(r["photo"]["backdrop"] for r in recs).items())),
+            "crops": dict(sorted(Counter(str(r["photo"].get("crop")) for r in recs).items()))}
 
 
 def format_product_summary(summary: dict) -> str:
@@ -246,6 +263,9 @@ def format_product_summary(summary: dict) -> str:
     each = f" ({sps:.1f} s each)" if sps else ""
     lines = [(f"{summary['samples']} of {summary['requested']} sample(s) in {summary['manifest']}; this run: {r['built']} built"
               f"{each}, {r['skipped']} already done, {r['rejected']} rejected by the job, {r['failed']} failed, {summary['seconds']:.1f} s")]
+    mix = summary.get("mix") or {}
+    if mix.get("samples"):
+        lines.append(f"  cases: {mix['cases']} (none: {mix['plain']}); lights: {mix['lights']}; crops: {mix['crops']}")
     for msg in summary["failures"]:
         lines.append(f"  failed: {msg}")
     if summary["missing"] and summary["run"]["shard"] != "0/1":
