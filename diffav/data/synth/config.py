@@ -51,11 +51,10 @@ class SynthConfig:
         scan_noise: normal noise of scan vertices (scanner noise), metres.
         hair_length_probs: weights of :data:`HAIR_LENGTHS`.
 
-    The cases of :data:`CASES` (see :mod:`diffav.data.synth.cases`), each drawn with its own
-    probability from a stream of its own, so that the default (all 0) draws exactly the subjects
-    it always drew:
+        The cases of :data:`CASES` (see :mod:`diffav.data.synth.cases`), each drawn with its own
+        probability from a stream of its own, so that the default (all 0) draws exactly the
+        subjects it always drew:
 
-    Attributes:
         open_jacket_prob: an open jacket (blazer, suit, zip hoodie, denim) over a light shirt.
         tie_prob: given an open jacket of that case, a tie on the shirt.
         front_print_prob: a large print or logo on the front of a plain top (the back stays plain).
