@@ -93,7 +93,9 @@ def test_round_trip_through_an_xatlas_layout(avatar, xatlas_obj, tmp_path):
 
 def test_imported_texture_renders_as_its_own_mesh_does(avatar, xatlas_obj, tmp_path, backend, body):
     """A texture made in the xatlas layout (a pattern of 3D position), imported onto the avatar:
-    the avatar's render matches the xatlas mesh's render with it, median ΔE00 <= 1."""
+    the avatar's render matches the xatlas mesh's render with it, median ΔE00 <= 1 (measured
+    0.43 front, 0.30 back at 160², 32 spp; the pattern baked straight into Anny's layout at the
+    same size gave the same, so that is the renders' noise and the texture's size, not the import)."""
     import torch
 
     from diffav.avatar.assemble import avatar_render_mesh
@@ -121,6 +123,12 @@ def test_imported_texture_renders_as_its_own_mesh_does(avatar, xatlas_obj, tmp_p
     write_png(tmp_path / "pattern.png", to_uint8(tex))
 
     res = import_texture(tmp_path / "pattern.png", xatlas_obj, avatar, body=body)
+    # Texel by texel, against the pattern at each avatar texel's own point: measured 0.12 median.
+    surf = read_layout_mesh(avatar / "avatar.obj")
+    own_raster, own_pts, _ = texel_surface(surf.vertices, surf.faces, surf.uv, surf.uv_faces, T)
+    texel_de = delta_e_ciede2000(srgb_to_lab(torch.from_numpy(res.maps.export_texture[own_raster.mask].astype(np.float64))),
+                                 srgb_to_lab(torch.from_numpy(_pattern(own_pts).astype(np.float64))))
+    assert float(texel_de.median()) < 0.5
     write_imported_avatar(tmp_path / "imported", res, body)
     av = build_avatar(body, read_avatar(tmp_path / "imported"))
     mine, _ = avatar_render_mesh(av, "imported")
@@ -130,8 +138,10 @@ def test_imported_texture_renders_as_its_own_mesh_does(avatar, xatlas_obj, tmp_p
     med = []
     for yaw in (0.0, np.pi):
         cam = orbit_camera(yaw, 160, 160, rig, "view")
-        a = render_view(lit_scene([mine], cam, spp=4), cam, 4)
-        b = render_view(lit_scene([theirs], cam, spp=4), cam, 4)
+        # 32 spp: at 4 the path tracer's noise alone is ~1 dE00 (the pattern baked straight
+        # into Anny's layout measured 0.996 at the front, as the import did).
+        a = render_view(lit_scene([mine], cam, spp=32), cam, 32)
+        b = render_view(lit_scene([theirs], cam, spp=32), cam, 32)
         m = a.mask & b.mask
         assert m.sum() > 0.9 * b.mask.sum() > 1000
         de = delta_e_ciede2000(srgb_to_lab(torch.from_numpy(a.srgb[m].astype(np.float64))),
