@@ -109,6 +109,7 @@ MODULES = {
     "register": "diffav.cli.register_cmd",
     "edit": "diffav.cli.edit_cmd",
     "view": "diffav.cli.view_cmd",
+    "export": "diffav.cli.layout_cmd",
     "import-texture": "diffav.cli.import_texture_cmd",
 }
 DESCRIPTION = (
@@ -119,7 +120,8 @@ DESCRIPTION = (
     "'diffav eval completion --help' (networks vs baselines on held-out subjects), 'diffav register "
     "--help' (a scan -> registered subject folder), 'diffav avatar --help' (a real photo -> avatar), "
     "'diffav edit --help' (an avatar with a new garment texture, another avatar's garment, or new sleeve and trouser lengths), "
-    "and 'diffav view --help' (an avatar's rigged GLB in one HTML page)."
+    "'diffav view --help' (an avatar's rigged GLB in one HTML page), 'diffav export --help' (an avatar's maps in "
+    "another mesh's UV layout) and 'diffav import-texture --help' (a texture from another layout onto an avatar)."
 )
 
 
