@@ -219,7 +219,7 @@ def synthetic_subject(body, cfg: DemoSettings):
 
 
 @dataclass
-class Photo:
+class DemoPhoto:
     """The input photo. rgb (H, W, 3) linear; srgb8 (H, W, 3) uint8 as a camera would store it;
     surface: the exact surface passes; camera, rig (framing of the subject) and appearance."""
 
@@ -231,7 +231,7 @@ class Photo:
     appearance: object
 
 
-def render_photo(scan_mesh, cfg: DemoSettings) -> Photo:
+def render_photo(scan_mesh, cfg: DemoSettings) -> DemoPhoto:
     """The subject's photo: path traced at ``cfg.res`` under random studio light (as the
     dataset's frontal views), from ``cfg.yaw``, framed like the dataset's frontal views."""
     from diffav.avatar.rerender import lit_scene, render_view
@@ -247,7 +247,7 @@ def render_photo(scan_mesh, cfg: DemoSettings) -> Photo:
     cam = orbit_camera(math.radians(cfg.yaw), cfg.res, cfg.res, rig, "photo")
     app = random_appearance(load_preset("studio"), stable_seed(cfg.seed, cfg.index, "demo-photo"))
     view = render_view(lit_scene([scan_mesh], cam, app, cfg.spp), cam, cfg.spp, seed=stable_seed(cfg.seed, cfg.index, "demo-sampler"))
-    return Photo(view.rgb, linear_to_srgb8(view.rgb), view.surface, cam, rig, app)
+    return DemoPhoto(view.rgb, linear_to_srgb8(view.rgb), view.surface, cam, rig, app)
 
 
 def true_joints(body, subj) -> np.ndarray:
@@ -269,7 +269,7 @@ def body25_json(keypoints: np.ndarray) -> dict:
     return {"people": [{"pose_keypoints_2d": np.round(rows, 3).ravel().tolist()}]}
 
 
-def write_inputs(out: Path, body, subj, photo: Photo, cfg: DemoSettings) -> tuple[dict, dict]:
+def write_inputs(out: Path, body, subj, photo: DemoPhoto, cfg: DemoSettings) -> tuple[dict, dict]:
     """Write ``photo.png`` and, with ``cfg.oracle``, the ground truth as a user's annotation
     files. Returns the photo job's options for them (none as a user) and the files by kind."""
     from diffav.io.atomic import write_json
@@ -288,7 +288,7 @@ def write_inputs(out: Path, body, subj, photo: Photo, cfg: DemoSettings) -> tupl
     return given, files
 
 
-def truth_views(body, subj, scan_mesh, photo: Photo, result, cfg: DemoSettings) -> tuple[list[dict], dict]:
+def truth_views(body, subj, scan_mesh, photo: DemoPhoto, result, cfg: DemoSettings) -> tuple[list[dict], dict]:
     """The demo's :func:`turned_views`: the subject's scan from its photo camera, the avatar from
     its fitted camera, turned by each of ``cfg.novel_yaws``."""
     return turned_views(scan_mesh, photo.camera, true_joints(body, subj), result.fit, result.avatar, cfg.novel_yaws,
@@ -310,7 +310,7 @@ def _inputs(job: dict) -> dict:
             "focal": job["input"]["focal"]["source"]}
 
 
-def _report(out: Path, cfg: DemoSettings, subj, photo: Photo, result, novel, alignment, uv, files, timings, t_start) -> dict:
+def _report(out: Path, cfg: DemoSettings, subj, photo: DemoPhoto, result, novel, alignment, uv, files, timings, t_start) -> dict:
     from diffav.io.atomic import json_safe, write_json
     from diffav.io.images import write_png
 

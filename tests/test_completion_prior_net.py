@@ -49,10 +49,10 @@ def test_zero_initialised_generator_returns_the_prior_exactly(block):
 
 
 def test_global_blocks_see_the_whole_map():
-    from diffav.completion.prior_generator import BottleneckAttention, SpectralTransform
+    from diffav.completion.prior_generator import BottleneckAttention, ResidualSpectralBlock
 
     torch.manual_seed(0)
-    for block in (BottleneckAttention(8, 2), SpectralTransform(8)):
+    for block in (BottleneckAttention(8, 2), ResidualSpectralBlock(8)):
         torch.nn.init.normal_(block.proj.weight)
         x = torch.zeros(1, 8, 8, 8, requires_grad=True)
         x2 = x + torch.randn(1, 8, 8, 8) * 0.1

@@ -77,14 +77,14 @@ def true_keypoints(subject_dir, body, cameras, to_world, noise_px=1.5, seed=0):
 
 
 def small_config(scan, out, **kw):
-    from diffav.registration.fit import FitConfig
+    from diffav.registration.fit import ScanFitConfig
     from diffav.registration.pipeline import RegisterConfig
-    from diffav.registration.refine import RefineConfig
+    from diffav.registration.refine import ScanRefineConfig
 
     cfg = RegisterConfig(
         scan=str(scan), out=str(out), uv_res=UV, texture_res=TEX, views=4, view_res=160, seg_views=8, seg_res=128,
-        fit=FitConfig(yaw_starts=2, yaw_iters=15, init_iters=60, body_iters=50, free_iters=40, samples=4000),
-        refinement=RefineConfig(iters=2, views=2, views_per_step=1, res=64, texture_res=64), progress=False,
+        fit=ScanFitConfig(yaw_starts=2, yaw_iters=15, init_iters=60, body_iters=50, free_iters=40, samples=4000),
+        refinement=ScanRefineConfig(iters=2, views=2, views_per_step=1, res=64, texture_res=64), progress=False,
     )
     for k, v in kw.items():
         setattr(cfg, k, v)
@@ -371,7 +371,7 @@ def test_body_faces_plus_z_after_registration(registered):
 def test_scan_without_colour_registers_and_says_why_baking_was_skipped(subject, body, tmp_path):
     import trimesh
 
-    from diffav.registration.fit import FitConfig
+    from diffav.registration.fit import ScanFitConfig
     from diffav.registration.pipeline import register_scan
     from diffav.registration.scan import load_scan
     from diffav.registration.views import orbit_cameras
@@ -385,7 +385,7 @@ def test_scan_without_colour_registers_and_says_why_baking_was_skipped(subject, 
     out = tmp_path / "out"
     cfg = small_config(tmp_path / "plain.ply", out, keypoints=str(tmp_path / "kp.json"), refine=False, contact_sheet=False,
                        views=2, view_res=96, seg_views=1, seg_res=64,
-                       fit=FitConfig(yaw_starts=1, yaw_iters=3, init_iters=10, body_iters=5, free_iters=5, samples=2000))
+                       fit=ScanFitConfig(yaw_starts=1, yaw_iters=3, init_iters=10, body_iters=5, free_iters=5, samples=2000))
     result = register_scan(cfg)
     assert "no colour" in result.report["skipped"]["texture"]
     assert "no labels" in result.report["skipped"]["segmentation"]

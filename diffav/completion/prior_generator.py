@@ -82,10 +82,12 @@ class BottleneckAttention(nn.Module):
         return x + self.proj(y.transpose(-1, -2).reshape(b, c, h, w))
 
 
-class SpectralTransform(nn.Module):
-    """LaMa's global branch: x (B, C, H, W) -> x + proj(irfft2(f(rfft2(x)))), same shape; f is a
-    1x1 convolution, ReLU, 1x1 convolution on the stacked real and imaginary parts, so each output
-    texel depends on every input texel."""
+class ResidualSpectralBlock(nn.Module):
+    """LaMa's global branch as a residual block: x (B, C, H, W) -> x + proj(irfft2(f(rfft2(x)))),
+    same shape; f is a 1x1 convolution, ReLU, 1x1 convolution on the stacked real and imaginary
+    parts, so each output texel depends on every input texel. Unlike
+    :class:`diffav.nn.ffc.SpectralTransform` (FFC's path, which changes the channel count), it
+    starts as the identity (``proj`` zero-initialised)."""
 
     def __init__(self, channels: int):
         super().__init__()
@@ -113,7 +115,7 @@ class PriorResidualGenerator(ResnetGenerator):
         super().__init__(cfg)
         c = cfg.bottleneck_channels()
         self.glob = {"none": lambda: nn.Identity(), "attention": lambda: BottleneckAttention(c, cfg.heads),
-                     "ffc": lambda: SpectralTransform(c)}[cfg.global_block]()
+                     "ffc": lambda: ResidualSpectralBlock(c)}[cfg.global_block]()
         conv = self.head[-1]
         nn.init.zeros_(conv.weight)  # an untrained network returns the prior exactly
         nn.init.zeros_(conv.bias)

@@ -37,8 +37,9 @@ FACE_WEIGHT = 4.0
 
 
 @dataclass
-class FitConfig:
-    """Iterations and weights of the fits.
+class ScanFitConfig:
+    """Iterations and weights of the fits to a scan (the photo fit's are
+    :class:`diffav.photo.fit.FitConfig`).
 
     Attributes:
         yaw_starts: global yaws tried by the initialisation (evenly spaced).
@@ -71,8 +72,9 @@ class FitConfig:
 
 
 @dataclass
-class BodyFit:
-    """A fitted body: parameters and what they give.
+class ScanFit:
+    """A body fitted to a scan: parameters and what they give (the photo fit's is
+    :class:`diffav.photo.fit.BodyFit`).
 
     Attributes:
         free: (K, 3) world-axis rotations of the free bones (see :class:`PoseSpace`).
@@ -95,7 +97,7 @@ class BodyFit:
         with torch.no_grad():
             return body(pose=self.pose(space), shape=self.shape[None], transl=self.transl[None])
 
-    def rotated_about_y(self, yaw: float) -> BodyFit:
+    def rotated_about_y(self, yaw: float) -> ScanFit:
         """The same body turned by ``yaw`` about the world's vertical axis through the origin
         (as :meth:`InputScan.rotated_about_y` turns the scan)."""
         import roma
@@ -105,12 +107,12 @@ class BodyFit:
         # The root sits at the body frame's origin: v = G(x) + t -> R v = (R G)(x) + R t.
         orient = roma.rotmat_to_rotvec(R @ roma.rotvec_to_rotmat(self.orient))
         A = None if self.free_vertices is None else self.free_vertices @ R.T
-        return BodyFit(self.free.clone(), orient, R @ self.transl, self.shape.clone(), A, dict(self.history))
+        return ScanFit(self.free.clone(), orient, R @ self.transl, self.shape.clone(), A, dict(self.history))
 
-    def moved(self, delta: torch.Tensor) -> BodyFit:
+    def moved(self, delta: torch.Tensor) -> ScanFit:
         """The same body translated by ``delta`` (3,) metres."""
         A = None if self.free_vertices is None else self.free_vertices + delta.to(self.free_vertices.dtype)
-        return BodyFit(self.free.clone(), self.orient.clone(), self.transl + delta, self.shape.clone(), A, dict(self.history))
+        return ScanFit(self.free.clone(), self.orient.clone(), self.transl + delta, self.shape.clone(), A, dict(self.history))
 
     def facing_yaw(self) -> float:
         """Yaw (radians) of the direction the body faces (+Z is 0)."""
@@ -168,7 +170,7 @@ def _yaw_vec(yaw: float) -> torch.Tensor:
     return torch.tensor([0.0, yaw, 0.0])
 
 
-def fit_keypoints(body, space: PoseSpace, term: KeypointTerm, scan_centre: np.ndarray, cfg: FitConfig, progress=None) -> BodyFit:
+def fit_keypoints(body, space: PoseSpace, term: KeypointTerm, scan_centre: np.ndarray, cfg: ScanFitConfig, progress=None) -> ScanFit:
     """Initialise the body from 2D joints (see the module docstring, step 1)."""
     K = space.num_free
     shape0 = torch.tensor(SHAPE_MEAN, dtype=body.dtype)
@@ -217,7 +219,7 @@ def fit_keypoints(body, space: PoseSpace, term: KeypointTerm, scan_centre: np.nd
         return e_kp + 1e-3 * space.prior(free, shape).total, e_kp.detach()
 
     energies = minimise(opt, cfg.init_iters, init_step, after_step=_clamp_phenotypes(shape)).values
-    fit = BodyFit(free.detach(), orient.detach(), transl.detach(), shape.detach())
+    fit = ScanFit(free.detach(), orient.detach(), transl.detach(), shape.detach())
     fit.history["keypoints"] = {"start": energies[0], "end": energies[-1], "yaw_start_energy": best[0]}
     return fit
 
@@ -265,8 +267,8 @@ def _optimise(opt, iters: int, step, shape: torch.Tensor, hist: dict, key: str, 
     hist.setdefault(key, {})["end"] = stats[-1] if stats else {}
 
 
-def fit_nonrigid(body, space: PoseSpace, fit: BodyFit, target: SurfaceTarget, cfg: FitConfig,
-                 keypoints: KeypointTerm | None = None, progress=None) -> BodyFit:
+def fit_nonrigid(body, space: PoseSpace, fit: ScanFit, target: SurfaceTarget, cfg: ScanFitConfig,
+                 keypoints: KeypointTerm | None = None, progress=None) -> ScanFit:
     """Steps 2 and 3 of the module docstring: pose and shape to the surface, then free vertices."""
     from diffav.uv import vertex_normals
 
@@ -314,10 +316,10 @@ def fit_nonrigid(body, space: PoseSpace, fit: BodyFit, target: SurfaceTarget, cf
         return e + 0.05 * couple + 0.05 * lap + cfg.prior_weight * space.prior(free, shape).total, stats
 
     _optimise(opt, cfg.free_iters, free_step, shape, hist, "free_vertices", progress)
-    return BodyFit(free.detach(), orient.detach(), transl.detach(), shape.detach(), A.detach(), hist)
+    return ScanFit(free.detach(), orient.detach(), transl.detach(), shape.detach(), A.detach(), hist)
 
 
-def rest_offsets(body, space: PoseSpace, fit: BodyFit) -> np.ndarray:
+def rest_offsets(body, space: PoseSpace, fit: ScanFit) -> np.ndarray:
     """(V, 3) rest-pose offsets D with ``body(pose, shape, D).vertices == A``.
 
     Skinning is linear in the offsets: posed(D) = posed(0) + G_i D_i with G_i each vertex's

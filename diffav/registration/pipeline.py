@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from diffav.errors import InputError
-from diffav.registration.fit import FitConfig
-from diffav.registration.refine import RefineConfig
+from diffav.registration.fit import ScanFitConfig
+from diffav.registration.refine import ScanRefineConfig
 
 
 @dataclass
@@ -65,8 +65,8 @@ class RegisterConfig:
     seg_views: int = 20
     seg_res: int = 256
     refine: bool = True
-    fit: FitConfig = field(default_factory=FitConfig)
-    refinement: RefineConfig = field(default_factory=RefineConfig)
+    fit: ScanFitConfig = field(default_factory=ScanFitConfig)
+    refinement: ScanRefineConfig = field(default_factory=ScanRefineConfig)
     contact_sheet: bool = True
     progress: bool = True
     id: str | None = None

@@ -22,12 +22,13 @@ from diffav.core.geometry import uniform_laplacian
 from diffav.fit.loop import minimise
 from diffav.fit.surface import SurfaceTarget, surface_energy
 from diffav.fit.terms import laplacian_energy
-from diffav.registration.fit import BodyFit
+from diffav.registration.fit import ScanFit
 
 
 @dataclass
-class RefineConfig:
-    """Settings of the Mitsuba refinement.
+class ScanRefineConfig:
+    """Settings of the scan registration's Mitsuba refinement (the photo job's are
+    :class:`diffav.photo.refine.RefineConfig`).
 
     Attributes:
         iters: optimisation steps.
@@ -67,7 +68,7 @@ def _targets(scan, cameras, spp: int = 32):
     return out
 
 
-def refine_registration(body, space, fit: BodyFit, scan, target: SurfaceTarget, cfg: RefineConfig, progress=None):
+def refine_registration(body, space, fit: ScanFit, scan, target: SurfaceTarget, cfg: ScanRefineConfig, progress=None):
     """Refine ``fit.free_vertices`` (see the module docstring).
 
     Returns:
@@ -153,5 +154,5 @@ def refine_registration(body, space, fit: BodyFit, scan, target: SurfaceTarget, 
         "seconds_per_step": round(seconds / max(cfg.iters, 1), 3),
         "moved_mm_mean": round(float((A1 - A0).norm(dim=-1).mean()) * 1000, 3),
     }
-    new = BodyFit(fit.free, fit.orient, fit.transl, fit.shape, A1 if kept else A0, dict(fit.history))
+    new = ScanFit(fit.free, fit.orient, fit.transl, fit.shape, A1 if kept else A0, dict(fit.history))
     return new, report
