@@ -142,6 +142,173 @@ def run_one(body, sp, files: dict, block: str, refine: bool, work: Path) -> dict
     return rec
 
 
+# --geometry: the fit alone (no texture), as a user runs it, in variants: (label, --focal-35mm,
+# whether the fit estimates the focal length from there (fit_body(estimate_focal=...)), FitConfig
+# fields that differ from its defaults).
+_LOGNORMAL = {"focal_prior": ((42.0, 0.3, 1.0),)}
+GEOMETRY_VARIANTS = {
+    "default50": ("the code before issue 23: 50 mm, no height prior", 50.0, False, {"height_prior": None}),
+    "fixed36": ("36 mm, no height prior", 36.0, False, {"height_prior": None}),
+    "fixed42": ("42 mm, no height prior", 42.0, False, {"height_prior": None}),
+    "prior42": ("focal estimated from 42 mm (log-normal prior, log std 0.3), no height prior", 42.0, True, {"height_prior": None, **_LOGNORMAL}),
+    "fixed42h": ("42 mm and the height prior (the defaults)", 42.0, False, {}),
+    "prior42h": ("focal estimated from 42 mm (log-normal prior, log std 0.3) and the height prior", 42.0, True, _LOGNORMAL),
+}
+
+
+def procrustes_mpjpe_mm(pred: np.ndarray, true: np.ndarray) -> float:
+    """Mean joint error (mm) of ``pred`` (J, 3) metres after the similarity (scale, rotation,
+    translation) that best maps it onto ``true`` (Umeyama's closed form, no reflection)."""
+    a, b = pred - pred.mean(0), true - true.mean(0)
+    u, sv, vt = np.linalg.svd(b.T @ a)
+    d = np.sign(np.linalg.det(u @ vt))
+    D = np.diag([1.0, 1.0, d])
+    R = u @ D @ vt
+    scale = float((sv * np.diag(D)).sum() / max((a**2).sum(), 1e-12))
+    return 1000.0 * float(np.linalg.norm(scale * a @ R.T - b, axis=1).mean())
+
+
+def standing_height_m(body, shape: np.ndarray) -> float:
+    """The body's height (metres) at rest for phenotypes ``shape`` (6,): the vertical extent of
+    its rest mesh, soles to crown (what :class:`diffav.fit.skinning.StandingHeight` gives)."""
+    import torch
+
+    with torch.no_grad():
+        v = body(shape=torch.as_tensor(np.asarray(shape, np.float32))[None].to(body.dtype)).rest_vertices[0].numpy()
+    return float(v[:, 1].max() - v[:, 1].min())
+
+
+def geometry_scores(body, sp, fit, res: int = 256) -> dict:
+    """The fitted body (with its fitted clothing thickness, no texture, no displacement map)
+    against the true subject's scan: silhouette IoU from the photo camera turned about each
+    body's own hips (:func:`diffav.photo.views.turned_camera`, the alignment of
+    :func:`~diffav.photo.views.turned_views`) per CHECK_YAWS, the fitted / true hip depth,
+    the standing height's error (%), PA-MPJPE of the body's keypoints (mm)."""
+    import torch
+
+    from diffav.photo.fit import body_surface
+    from diffav.photo.inputs import KEYPOINT_NAMES
+    from diffav.photo.views import HIPS, turned_camera
+    from diffav.render.passes import render_surface
+    from diffav.render.scene import RenderScene, RenderSettings, load_preset
+
+    with torch.no_grad():
+        jt = body(pose=torch.from_numpy(sp.pose)[None].to(body.dtype), shape=torch.from_numpy(sp.shape)[None].to(body.dtype)).joints[0]
+    jt = jt.cpu().numpy().astype(np.float64)
+    jf = fit.joints.astype(np.float64)
+    hips = [KEYPOINT_NAMES.index(n) for n in HIPS]
+    true_cam, fit_cam = sp.camera.resized(res, res), fit.camera.resized(res, res)
+    fit_cam.K[1, 1] = fit_cam.K[0, 0]
+    axis = sp.camera.R @ np.array([0.0, 1.0, 0.0])
+    true_pivot = sp.camera.R @ jt[hips].mean(0) + sp.camera.t
+    fit_pivot = fit.camera.R @ jf[hips].mean(0) + fit.camera.t
+    scan = scan_mesh(sp)
+    views = {}
+    for dy in CHECK_YAWS:
+        t_mask = render_surface(RenderScene([scan], turned_camera(true_cam, true_pivot, axis, dy), load_preset("plain"), RenderSettings(spp=1))).mask
+        f_mask = body_surface(fit.clothed_vertices, body, turned_camera(fit_cam, fit_pivot, axis, dy)).mask
+        views[f"{dy:g}"] = float((t_mask & f_mask).sum()) / max(float((t_mask | f_mask).sum()), 1.0)
+    ht, hf = standing_height_m(body, sp.shape), standing_height_m(body, fit.shape)
+    return {"silhouette_iou": views, "depth_ratio": float(fit_pivot[2] / true_pivot[2]), "height_m": {"true": ht, "fitted": hf},
+            "height_error_pct": 100.0 * (hf / ht - 1.0), "pa_mpjpe_mm": procrustes_mpjpe_mm(jf @ fit.camera.R.T, jt @ sp.camera.R.T)}
+
+
+def geometry_one(body, sp, files: dict, variant: str, work: Path, evidence_cache: dict) -> dict:
+    """One photo's fit as ``diffav avatar`` runs it as a user (MediaPipe mask and keypoints, the
+    job's fit settings), with the focal length of ``variant``, and its :func:`geometry_scores`;
+    the record is cached in ``work``."""
+    from diffav.io.atomic import write_json
+    from diffav.photo.fit import FitConfig, fit_body
+    from diffav.photo.inputs import load_photo
+    from diffav.photo.pipeline import PhotoAvatarConfig, gather_evidence, intrinsics_for
+
+    done = work / f"geometry_{variant}.json"
+    if done.is_file():
+        return json.loads(done.read_text())
+    _, f35, estimate, overrides = GEOMETRY_VARIANTS[variant]
+    cfg = PhotoAvatarConfig(photo=str(files["photo"]), out=str(work / "unused"), views=0, progress=False, focal_35mm=f35)
+    ph = load_photo(cfg.photo, cfg.max_side)
+    key = str(files["photo"])
+    if key not in evidence_cache:  # MediaPipe once per photo, whatever the variant
+        evidence_cache.clear()
+        evidence_cache[key] = gather_evidence(ph, cfg)
+    ev = evidence_cache[key]
+    K, _ = intrinsics_for(ph, cfg)
+    fcfg = FitConfig(keypoint_iters=cfg.keypoint_iters, silhouette_iters=cfg.silhouette_iters, silhouette_res=cfg.silhouette_res,
+                     **overrides)
+    t0 = time.perf_counter()
+    fit = fit_body(body, ev.keypoints, K, ph.width, ph.height, ev.mask, ev.cut_off, fcfg, estimate_focal=estimate)
+    wall = time.perf_counter() - t0
+    # focal lengths in the photo file's pixels (the truth's camera's)
+    rec = {"fit_s": wall, "fit_iou_job_mask": fit.metrics["silhouette_iou"]["silhouette"],
+           "focal_ratio": float(fit.camera.K[0, 0] / ph.scale / sp.camera.K[0, 0]),
+           **geometry_scores(body, sp, fit)}
+    write_json(done, rec)
+    return rec
+
+
+def geometry(args) -> None:
+    """The ``--geometry`` block: the fit alone against the truth, in each of ``--variants``."""
+    import torch
+    from tqdm import tqdm
+
+    import diffav
+    from diffav.body import default_body
+    from diffav.photo.synthetic import synthetic_photo
+
+    variants = [v for v in args.variants.split(",") if v]
+    if any(v not in GEOMETRY_VARIANTS for v in variants):
+        sys.exit(f"bench_photo: --variants takes {', '.join(GEOMETRY_VARIANTS)}")
+    diffav.set_backend()
+    body = default_body()
+    n = 2 if args.quick else args.subjects
+    work = Path(args.work) / f"seed{args.seed}_res{args.res}"
+    recs: dict = {v: [] for v in variants}
+    cache: dict = {}
+    for i in tqdm(range(n), desc="bench_photo --geometry", unit="subject"):
+        sp = synthetic_photo(body, seed=args.seed, index=i, res=args.res, spp=32)
+        files = sp.write(work / f"subject_{i:03d}" / "input")
+        for v in variants:
+            r = geometry_one(body, sp, files, v, work / f"subject_{i:03d}", cache)
+            recs[v].append(r)
+            print(f"subject {i} {v}: fit {r['fit_s']:.1f} s, IoU own view {r['fit_iou_job_mask']:.4f}, focal/true {r['focal_ratio']:.3f}, "
+                  f"depth {r['depth_ratio']:.3f}, height {r['height_error_pct']:+.1f} %, PA-MPJPE {r['pa_mpjpe_mm']:.0f} mm, IoU "
+                  + " ".join(f"{k}:{x:.3f}" for k, x in r["silhouette_iou"].items()), flush=True)
+    rows = []
+
+    def row(bench, config, value, target="", ok=""):
+        rows.append((bench, config, value, target, ok))
+        print(f"{bench:60s} {config:40s} {value} {target} {ok}", flush=True)
+
+    def stat(vals, fmt="{:.3f}"):
+        vals = np.asarray(vals, float)
+        return f"{fmt.format(np.mean(vals))} (min {fmt.format(np.min(vals))}, max {fmt.format(np.max(vals))})"
+
+    subj = f"{n} synthetic photos {args.res}², seed {args.seed} subjects 0-{n - 1}, as a user"
+    for v in variants:
+        rs, cfg = recs[v], f"{GEOMETRY_VARIANTS[v][0]}; {subj}"
+        for dy in CHECK_YAWS:
+            view = "the photo's own view (vs truth)" if dy == 0 else f"unseen view, photo + {dy:g}°"
+            row(f"[{v}] fitted body vs truth, {view}: silhouette IoU", cfg, stat([r["silhouette_iou"][f"{dy:g}"] for r in rs]))
+        row(f"[{v}] fit silhouette IoU against the job's own mask", cfg, stat([r["fit_iou_job_mask"] for r in rs], "{:.4f}"))
+        row(f"[{v}] fitted / true hip depth", cfg, stat([r["depth_ratio"] for r in rs]), "1 ± 0.04",
+            "yes" if all(abs(r["depth_ratio"] - 1) <= 0.04 for r in rs) else "no")
+        row(f"[{v}] focal length used / true", cfg, stat([r["focal_ratio"] for r in rs]))
+        row(f"[{v}] standing height error, fitted vs true (signed; |mean|)", cfg,
+            f"{stat([r['height_error_pct'] for r in rs], '{:+.1f}')} %; {np.mean([abs(r['height_error_pct']) for r in rs]):.1f} %", "≤ 3 %",
+            "yes" if all(abs(r["height_error_pct"]) <= 3 for r in rs) else "no")
+        row(f"[{v}] PA-MPJPE of the 23 body keypoints", cfg, stat([r["pa_mpjpe_mm"] for r in rs], "{:.1f}") + " mm")
+        row(f"[{v}] fit time (fit_body, in-process)", cfg, stat([r["fit_s"] for r in rs], "{:.1f}") + " s")
+    import os
+
+    load = " ".join(f"{x:.1f}" for x in os.getloadavg())
+    append_section(args.out, section_text("bench_photo.py --geometry", [
+        f"Machine: {machine()}; torch threads {torch.get_num_threads()}; load average at the end {load}.{(' ' + args.note) if args.note else ''}",
+        ("Geometry only, no texture: the fit of `diffav avatar` as a user (MediaPipe mask and keypoints, the job's fit settings), "
+         "its body with the fitted clothing thickness against the true scan, each camera turned about its own body's hips; "
+         "PA-MPJPE after a similarity (Procrustes) alignment; height at rest, soles to crown.")], rows))
+
+
 def detector_errors(sp) -> dict:
     """MediaPipe's mask and keypoints against the truth (what the "as a user" block starts from)."""
     from diffav.photo.detect import detect_person
@@ -351,6 +518,8 @@ def main():
     ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
     ap.add_argument("--note", default="", help="added to the machine line (e.g. what else was running)")
     ap.add_argument("--speed", action="store_true", help="time fresh `diffav avatar` processes (see the module docstring)")
+    ap.add_argument("--geometry", action="store_true", help="the fit alone against the truth, no texture (see geometry())")
+    ap.add_argument("--variants", default=",".join(GEOMETRY_VARIANTS), help="--geometry: focal-length variants to run")
     ap.add_argument("--baseline", default="", help="--speed: another checkout to time side by side (e.g. a git worktree of main)")
     ap.add_argument("--speed-subjects", type=int, default=2, help="--speed: 512² synthetic photos besides ryota.png")
     ap.add_argument("--speed-refine", type=int, default=3, help="--speed: the first N photos (ryota.png first) also run with --refine")
@@ -359,6 +528,8 @@ def main():
     args = ap.parse_args()
     if args.speed:
         return speed(args)
+    if args.geometry:
+        return geometry(args)
     blocks = [b for b in args.blocks.split(",") if b]
     if any(b not in BLOCKS for b in blocks):
         sys.exit(f"bench_photo: --blocks takes {', '.join(BLOCKS)}")

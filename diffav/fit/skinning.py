@@ -81,10 +81,11 @@ class KeypointModel:
         A = self.A0 + torch.einsum("bc,ckjd->bkjd", coeffs, self.Ac)  # (B, K, J, 3)
         return torch.einsum("bjrd,bkjd->bkr", T[..., :3, :3], A) + torch.einsum("bjr,kj->bkr", T[..., :3, 3], self.a)
 
-    def local_joints(self, pose: torch.Tensor, shape: torch.Tensor) -> torch.Tensor:
+    def local_joints(self, pose: torch.Tensor, shape: torch.Tensor, coeffs: torch.Tensor | None = None) -> torch.Tensor:
         """(B, K, 3) keypoints in Anny's axes before the global orientation (which does not
-        move them relative to each other): pose (B, J, 3), shape (B, 6) phenotypes."""
-        coeffs = phenotype_coeffs(self.body, shape)
+        move them relative to each other): pose (B, J, 3), shape (B, 6) phenotypes (``coeffs``:
+        their :func:`phenotype_coeffs`, when already computed)."""
+        coeffs = phenotype_coeffs(self.body, shape) if coeffs is None else coeffs
         T, _ = self.body._anny.get_bone_transforms(self.body._deltas(pose), self.rest_bone_poses(coeffs).expand(pose.shape[0], -1, 4, 4))
         return self._joints(T, coeffs)
 
@@ -100,9 +101,9 @@ class KeypointModel:
         ``root`` (B, 3), as ``AnnyBody.forward`` applies it."""
         return local @ _global_rot(self.body, root).transpose(1, 2)
 
-    def __call__(self, pose: torch.Tensor, shape: torch.Tensor) -> torch.Tensor:
+    def __call__(self, pose: torch.Tensor, shape: torch.Tensor, coeffs: torch.Tensor | None = None) -> torch.Tensor:
         """(B, K, 3) world keypoints: ``body(pose=pose, shape=shape).joints``."""
-        return self.orient(self.local_joints(pose, shape), pose[:, 0])
+        return self.orient(self.local_joints(pose, shape, coeffs), pose[:, 0])
 
 
 def phenotype_coeffs(body, shape: torch.Tensor) -> torch.Tensor:
@@ -159,3 +160,52 @@ def offset_directions(body, pose: torch.Tensor, shape: torch.Tensor, normals: to
     B = (m.vertex_bone_weights.to(R.dtype)[..., None, None] * R[m.vertex_bone_indices.long()]).sum(1)  # (V, 3, 3)
     G = roma.rotvec_to_rotmat(pose[0, 0]) @ C  # Anny -> world, then the global orientation
     return ((normals.to(R.dtype) @ C)[:, None, :] * B).sum(-1) @ G.T
+
+
+class StandingHeight:
+    """The body's height at rest (soles to crown, metres) as a function of its phenotypes,
+    without the mesh: rest vertices are linear in the blend coefficients, and the crown and the
+    soles are among a few vertices (the highest and lowest of the mean body and of each
+    phenotype at its ends), so the height is the spread of those few blended vertices. Equals
+    the vertical extent of the rest mesh (``body(shape=shape).rest_vertices``) up to float
+    rounding (tests/test_fit_depth.py checks it across shapes); the mesh posed at zero pose
+    differs from it by up to about a centimetre (Anny's skinning of the rest bones). 10 ms a
+    forward and backward on one core, nearly all of it the blend coefficients (pass them when
+    computed).
+
+    Args:
+        body: the :class:`~diffav.body.anny_body.AnnyBody`.
+        candidates: how many of the highest and of the lowest vertices of each probe body to keep.
+    """
+
+    def __init__(self, body, candidates: int = 128):
+        m = body._anny
+        up = 2  # Anny is Z-up
+        n = body.shape_dim
+        probes = [torch.full((n,), 0.5, dtype=body.dtype)]
+        for i in range(n):
+            for end in (0.0, 1.0):
+                s = torch.full((n,), 0.5, dtype=body.dtype)
+                s[i] = end
+                probes.append(s)
+        top, bottom = set(), set()
+        with torch.no_grad():
+            for s in probes:
+                z = m.get_rest_model(phenotype_coeffs(body, s[None]))["rest_vertices"][0, :, up]
+                order = torch.argsort(z)
+                bottom.update(order[:candidates].tolist())
+                top.update(order[-candidates:].tolist())
+        self.body = body
+        self.top = torch.tensor(sorted(top))
+        self.bottom = torch.tensor(sorted(bottom))
+        idx = torch.cat([self.top, self.bottom])
+        self.template = m.template_vertices[idx, up].to(body.dtype)  # (N,)
+        self.blend = m.blendshapes[:, idx, up].to(body.dtype)  # (C, N)
+
+    def __call__(self, shape: torch.Tensor, coeffs: torch.Tensor | None = None) -> torch.Tensor:
+        """(B,) height in metres of phenotypes (B, 6); ``coeffs``: their blend coefficients
+        (:func:`phenotype_coeffs`), when already computed."""
+        coeffs = phenotype_coeffs(self.body, shape) if coeffs is None else coeffs
+        z = self.template + coeffs @ self.blend  # (B, N)
+        nt = len(self.top)
+        return z[:, :nt].max(1).values - z[:, nt:].min(1).values

@@ -172,3 +172,33 @@ class ContourTerm:
         else:
             cover = px.sum() * 0.0
         return (spill + cover) / self.area
+
+
+class MaskInterior:
+    """How far points project outside a person mask: the body's joints lie inside the person's
+    silhouette, wherever in it they are. A keypoint the detector barely sees (an arm across the
+    body, hands in pockets) carries little weight in the reprojection, and the mask's interior
+    says nothing of where it is; without this term the pose prior takes such an arm to Anny's
+    rest pose, out from the body, where the mask says there is no arm.
+
+    Args:
+        mask: (H, W) bool person mask, at the keypoints' pixels.
+    """
+
+    def __init__(self, mask: np.ndarray):
+        import cv2
+
+        inside = np.asarray(mask, bool)
+        self.shape = inside.shape
+        # distance (pixels) of every outside pixel to the nearest person pixel; 0 on the person
+        dist = cv2.distanceTransform((~inside).astype(np.uint8), cv2.DIST_L2, 5)
+        self.distance = torch.from_numpy(dist.astype(np.float32))[None, None]
+
+    def outside(self, px: torch.Tensor) -> torch.Tensor:
+        """(N,) distance (pixels) of points px (N, 2) to the mask, 0 inside (bilinear; beyond
+        the image, the border's)."""
+        h, w = self.shape
+        g = torch.stack([(px[:, 0] + 0.5) / w * 2 - 1, (px[:, 1] + 0.5) / h * 2 - 1], -1)
+        d = torch.nn.functional.grid_sample(self.distance.to(px.dtype), g[None, None], mode="bilinear", padding_mode="border",
+                                            align_corners=False)
+        return d[0, 0, 0]

@@ -3,8 +3,18 @@ shape, under the priors of :mod:`diffav.photo.prior`), then to the person mask t
 differentiable silhouette (:class:`~diffav.render.bridge.DiffRenderer`), keypoints and priors
 still on.
 
-Focal length is not fitted: from one photo it trades off against depth and body height; it is
-the EXIF value or a stated default (see :func:`diffav.photo.inputs.default_focal_px`).
+Focal length: from one photo it trades off against depth and body height; it is the EXIF value or
+a stated default (see :func:`diffav.photo.inputs.default_focal_px`). ``fit_body(estimate_focal=True)``
+fits it in the keypoint stage under :data:`~diffav.photo.prior.FOCAL_PRIOR`, but one frontal photo
+hardly says more than the prior: with exact keypoints of generated photos at 30, 40 and 55 degree
+fields of view the residual changed by under 0.05 px over 26-60 mm, and the estimate from 42 mm
+landed at -31 %, -9 % and +26 % of the truth (tests/test_fit_depth.py), so it is off by default.
+
+Scale and distance are then set by the body's size: besides the phenotype prior, a Gaussian on
+its standing height (:data:`~diffav.photo.prior.HEIGHT_PRIOR`, through
+:class:`~diffav.fit.skinning.StandingHeight`). Joints whose keypoints the detector barely saw
+are kept inside the person mask (:class:`~diffav.fit.terms.MaskInterior`), not left to the pose
+prior's arms-out rest pose.
 """
 
 from __future__ import annotations
@@ -21,14 +31,22 @@ import torch
 
 from diffav.fit.adam import Adam, CosineDecay, LinearWarmup
 from diffav.fit.loop import minimise, torch_threads
-from diffav.fit.skinning import KeypointModel
+from diffav.fit.skinning import KeypointModel, StandingHeight, phenotype_coeffs
 from diffav.fit.terms import (
     ContourTerm,
+    MaskInterior,
     SilhouetteTerm,
     keypoint_energy,
     silhouette_view,
 )
-from diffav.photo.prior import FitState, PhotoSpace
+from diffav.photo.prior import (
+    FOCAL_PRIOR,
+    FULL_FRAME_DIAGONAL_MM,
+    HEIGHT_PRIOR,
+    FitState,
+    PhotoSpace,
+    focal_prior_energy,
+)
 from diffav.render.camera import Camera, project_points
 
 log = logging.getLogger(__name__)
@@ -86,6 +104,13 @@ class FitConfig:
             far (it moves a few pixels).
         torch_threads: torch's intra-op threads during the fit (None: leave them); see
             :func:`diffav.fit.loop.torch_threads` (one is faster on 2 cores).
+        focal_prior: the prior of a focal length the fit estimates (``fit_body(estimate_focal=True)``),
+            as :data:`~diffav.photo.prior.FOCAL_PRIOR`.
+        height_prior: (mean, std) of the body's standing height, metres, a Gaussian on
+            :class:`~diffav.fit.skinning.StandingHeight` beside the phenotype prior; None: none.
+        interior_weight: weight of the joints' distance outside the person mask
+            (:class:`~diffav.fit.terms.MaskInterior`), each joint by one minus its keypoint's
+            confidence, in the keypoint term's units (0: off); in the body and silhouette stages.
     """
 
     camera_iters: int = 60
@@ -105,6 +130,9 @@ class FitConfig:
     shape_lr: float = 3.0
     silhouette_pad: float | None = 0.06
     torch_threads: int | None = 1
+    focal_prior: tuple = FOCAL_PRIOR
+    height_prior: tuple[float, float] | None = HEIGHT_PRIOR
+    interior_weight: float = 1.0
 
     def exact_silhouette_iters(self) -> int:
         """How many of the silhouette iterations go through Mitsuba (the rest, first, through the contour term)."""
@@ -196,14 +224,32 @@ def initial_state(body, keypoints: np.ndarray, K: np.ndarray, mask: np.ndarray |
 class _Objective:
     """Keypoint, prior and (optionally) silhouette terms of one photo."""
 
-    def __init__(self, body, space: PhotoSpace, keypoints: np.ndarray, K: np.ndarray, height_px: float, cfg: FitConfig):
+    def __init__(self, body, space: PhotoSpace, keypoints: np.ndarray, K: np.ndarray, height_px: float, cfg: FitConfig,
+                 focal_35mm: float | None = None, mask: np.ndarray | None = None):
+        """``focal_35mm``: the 35 mm-equivalent focal length of ``K`` when the fit may change it
+        (under :func:`~diffav.photo.prior.focal_prior_energy`); None: ``K`` is known. ``mask``:
+        (H, W) bool person mask at the keypoints' pixels, for the interior term (None: none)."""
         self.body, self.space, self.cfg = body, space, cfg
         self.keypoint_model = KeypointModel(body)
         dt = body.dtype
         self.kp = torch.as_tensor(keypoints[:, :2], dtype=dt)
         self.conf = torch.as_tensor(keypoints[:, 2], dtype=dt)
-        self.K = torch.as_tensor(K, dtype=dt)
         self.height = float(height_px)
+        self.focal_35mm = focal_35mm
+        self.standing_height = StandingHeight(body) if cfg.height_prior is not None else None
+        self.interior = MaskInterior(mask) if mask is not None and mask.any() and cfg.interior_weight > 0 else None
+        self.set_intrinsics(K)
+
+    def set_intrinsics(self, K: np.ndarray) -> None:
+        self.K = torch.as_tensor(K, dtype=self.body.dtype)
+        self._focal_diag = torch.diag(torch.stack([self.K[0, 0], self.K[1, 1], torch.zeros_like(self.K[0, 0])]))
+
+    def intrinsics(self, st: FitState) -> torch.Tensor:
+        """(3, 3) the state's K: the given one with its focal length times ``exp(st.log_focal)``
+        (principal point kept)."""
+        if self.focal_35mm is None:
+            return self.K
+        return self.K + (st.log_focal.exp() - 1) * self._focal_diag
 
     def forward(self, st: FitState, offsets=None):
         pose, shape = self.space.pose(st), self.space.shape(st)
@@ -211,26 +257,57 @@ class _Objective:
         R, t = self.space.camera_rt(st)
         return out, R, t
 
-    def joints(self, st: FitState, local: torch.Tensor | None = None) -> torch.Tensor:
+    def coeffs(self, st: FitState) -> torch.Tensor:
+        """(1, C) the state's blend coefficients (:func:`~diffav.fit.skinning.phenotype_coeffs`)."""
+        return phenotype_coeffs(self.body, self.space.shape(st))
+
+    def joints(self, st: FitState, local: torch.Tensor | None = None, coeffs: torch.Tensor | None = None) -> torch.Tensor:
         """(K, 3) world keypoints of the state without the mesh (:class:`KeypointModel`);
         ``local`` (1, K, 3): its :meth:`~KeypointModel.local_joints`, when pose and shape are
-        held (only the global orientation then moves them)."""
+        held (only the global orientation then moves them); ``coeffs``: :meth:`coeffs`, when computed."""
         pose = self.space.pose(st)
         if local is None:
-            return self.keypoint_model(pose, self.space.shape(st))[0]
+            return self.keypoint_model(pose, self.space.shape(st), coeffs)[0]
         return self.keypoint_model.orient(local, pose[:, 0])[0]
 
-    def keypoint_term(self, joints: torch.Tensor, R, t) -> torch.Tensor:
+    def keypoint_term(self, joints: torch.Tensor, R, t, K: torch.Tensor | None = None) -> torch.Tensor:
+        """``K``: the state's intrinsics (:meth:`intrinsics`); None: the given ones."""
         s2 = KEYPOINT_GM * KEYPOINT_GM
-        e = keypoint_energy(project(joints, self.K, R, t), self.kp, self.conf, s2, s2, norm=self.height)
+        e = keypoint_energy(project(joints, self.K if K is None else K, R, t), self.kp, self.conf, s2, s2, norm=self.height)
         return e / self.conf.sum().clamp(min=1e-6) / self.cfg.keypoint_sigma**2
 
-    def prior_term(self, st: FitState, with_pose: bool = True) -> torch.Tensor:
+    def interior_term(self, joints: torch.Tensor, R, t, K: torch.Tensor | None = None) -> torch.Tensor:
+        """The joints' (K, 3) distance outside the person mask, each by one minus its keypoint's
+        confidence, over the person's height, in :meth:`keypoint_term`'s units (0 without a mask)."""
+        if self.interior is None:
+            return joints.sum() * 0.0
+        d = self.interior.outside(project(joints, self.K if K is None else K, R, t)) / self.height
+        w = (1.0 - self.conf).clamp(0.0, 1.0)
+        return self.cfg.interior_weight * (w * d.pow(2)).sum() / len(w) / self.cfg.keypoint_sigma**2
+
+    def prior_term(self, st: FitState, with_pose: bool = True, coeffs: torch.Tensor | None = None) -> torch.Tensor:
+        """``coeffs``: :meth:`coeffs` of the state, when computed (for the height prior)."""
         p = self.space.prior(st)
         total = p["camera"] + p["limits"]
         if with_pose:
             total = total + p["pose"] + p["shape"] + p["clothing"]
+            if self.standing_height is not None:
+                mean, std = self.cfg.height_prior
+                total = total + ((self.standing_height(self.space.shape(st), coeffs) - mean) / std).pow(2).sum()
+            if self.focal_35mm is not None:
+                total = total + focal_prior_energy(self.focal_35mm * st.log_focal.exp(), self.cfg.focal_prior).sum()
         return self.cfg.prior_weight * total
+
+    def bake_focal(self, st: FitState) -> np.ndarray:
+        """Make the state's focal length the given one: K (3, 3) float64 of ``st.log_focal``
+        (returned and set), the depth taken into ``cam_logz``, ``log_focal`` 0, no longer fitted."""
+        with torch.no_grad():
+            K = self.intrinsics(st).double().numpy().copy()
+            st.cam_logz += st.log_focal
+            st.log_focal.zero_()
+        self.focal_35mm = None
+        self.set_intrinsics(K)
+        return K
 
     def keypoint_error_px(self, joints: torch.Tensor, R, t) -> float:
         with torch.no_grad():
@@ -263,11 +340,15 @@ def fit_keypoints(obj: _Objective, st: FitState, cfg: FitConfig) -> FitState:
     minimise(Adam(groups["camera"], lr=cfg.lr), cfg.camera_iters, camera_step)
     st.requires_grad_(True)
     st.thickness.requires_grad_(False)  # the keypoints say nothing about clothing
-    opt = Adam([p for n, g in groups.items() if n != "clothing" for p in g], lr=cfg.lr)
+    free_focal = obj.focal_35mm is not None
+    st.log_focal.requires_grad_(free_focal)
+    opt = Adam([p for n, g in groups.items() if n not in ("clothing", "focal") or (n == "focal" and free_focal) for p in g], lr=cfg.lr)
 
     def body_step(_):
         R, t = obj.space.camera_rt(st)
-        return obj.keypoint_term(obj.joints(st), R, t) + obj.prior_term(st)
+        coeffs = obj.coeffs(st)  # once for the keypoints and the height prior
+        joints, K = obj.joints(st, coeffs=coeffs), obj.intrinsics(st)
+        return obj.keypoint_term(joints, R, t, K) + obj.interior_term(joints, R, t, K) + obj.prior_term(st, coeffs=coeffs)
 
     sched = CosineDecay(opt, max(cfg.keypoint_iters, 1), eta_min=cfg.lr * 0.1)
     minimise(opt, cfg.keypoint_iters, body_step, scheduler=sched)
@@ -340,6 +421,7 @@ def fit_silhouette(obj: _Objective, st: FitState, target: SilhouetteTarget, cfg:
     exact silhouette; see :class:`FitConfig`); returns the state and the loss curve (of the
     exact iterations, or of the contour ones when there are none)."""
     st.requires_grad_(True)
+    st.log_focal.requires_grad_(False)  # chosen by the keypoint stage (bake_focal)
     groups = st.groups()
     lr = cfg.silhouette_lr
     opt = Adam([{"params": groups["camera"], "lr": lr / 3}, {"params": groups["pose"], "lr": lr},
@@ -353,7 +435,7 @@ def fit_silhouette(obj: _Objective, st: FitState, target: SilhouetteTarget, cfg:
         vertices, joints = obj.keypoint_model.with_vertices(obj.space.pose(st), obj.space.shape(st),
                                                            obj.space.offsets(st) if cfg.clothing else None)
         R, t = obj.space.camera_rt(st)
-        rest = obj.keypoint_term(joints[0], R, t) + obj.prior_term(st)
+        rest = obj.keypoint_term(joints[0], R, t) + obj.interior_term(joints[0], R, t) + obj.prior_term(st)
         if i < first_exact:
             loss = cfg.silhouette_weight * target.contour_loss(vertices[0], R, t) * 100.0 + rest
             contour_values.append(float(loss.detach()))
@@ -388,7 +470,7 @@ def body_surface(vertices: np.ndarray, body, camera, label_map=None, texture=Non
 
 
 def fit_body(body, keypoints: np.ndarray, K: np.ndarray, width: int, height: int, mask: np.ndarray | None = None,
-             cut_off: list[str] | None = None, cfg: FitConfig | None = None) -> BodyFit:
+             cut_off: list[str] | None = None, cfg: FitConfig | None = None, estimate_focal: bool = False) -> BodyFit:
     """Fit pose, shape and camera to the keypoints (and the mask).
 
     Args:
@@ -396,24 +478,38 @@ def fit_body(body, keypoints: np.ndarray, K: np.ndarray, width: int, height: int
         keypoints: (K, 3) x, y (pixels), confidence. K: (3, 3) intrinsics. width, height: pixels.
         mask: (H, W) bool person mask, or None (keypoints only).
         cut_off: image borders the person runs into (the depth guess avoids them).
+        estimate_focal: ``K``'s focal length is only a start (the photo has no EXIF one): the
+            keypoint stage fits it, under :data:`~diffav.photo.prior.FOCAL_PRIOR`, and the
+            returned camera carries the one chosen (``metrics["focal"]``: start and fitted, pixels, and
+            the fitted one 35 mm-equivalent).
     """
     cfg = cfg or FitConfig()
     with torch_threads(cfg.torch_threads):
-        return _fit_body(body, keypoints, K, width, height, mask, cut_off, cfg)
+        return _fit_body(body, keypoints, K, width, height, mask, cut_off, cfg, estimate_focal)
 
 
-def _fit_body(body, keypoints, K, width, height, mask, cut_off, cfg: FitConfig) -> BodyFit:
+def focal_35mm_of(focal_px: float, width: int, height: int) -> float:
+    """The 35 mm-equivalent focal length (mm, by the diagonal) of ``focal_px`` pixels in a
+    ``width`` x ``height`` image."""
+    return float(focal_px) * FULL_FRAME_DIAGONAL_MM / math.hypot(width, height)
+
+
+def _fit_body(body, keypoints, K, width, height, mask, cut_off, cfg: FitConfig, estimate_focal: bool = False) -> BodyFit:
     from concurrent.futures import ThreadPoolExecutor
 
     seconds = {}
     t0 = time.perf_counter()
     space = PhotoSpace(body)
     height_px = person_height_px(mask, keypoints)
-    obj = _Objective(body, space, keypoints, K, height_px, cfg)
+    obj = _Objective(body, space, keypoints, K, height_px, cfg, focal_35mm_of(K[0, 0], width, height) if estimate_focal else None, mask)
     st = initial_state(body, keypoints, K, mask, cut_off or [])
     st = fit_keypoints(obj, st, cfg)
-    seconds["keypoints"] = round(time.perf_counter() - t0, 3)
     metrics: dict = {}
+    if estimate_focal:
+        start = float(K[0, 0])
+        K = obj.bake_focal(st)
+        metrics["focal"] = {"start_px": start, "fitted_px": float(K[0, 0]), "fitted_35mm": focal_35mm_of(K[0, 0], width, height)}
+    seconds["keypoints"] = round(time.perf_counter() - t0, 3)
     with torch.no_grad():
         out, R, t = obj.forward(st)
     metrics["keypoint_error_px"] = {"keypoints": obj.keypoint_error_px(out.joints[0], R, t)}

@@ -59,6 +59,14 @@ SHAPE_STD = 0.2
 # Clothing thickness per body part (metres along the rest normals), fitted to the silhouette only.
 THICKNESS_MEAN = 0.01
 THICKNESS_STD = 0.02
+# Focal lengths of photos of people without EXIF, 35 mm equivalent (by the diagonal): a mixture
+# of log-normals, (median mm, std of the log, weight): phones' main cameras (24-28 mm), their
+# 2-3x cameras and the standard lenses (35-70 mm), portrait lenses (85 mm).
+FOCAL_PRIOR = ((26.0, 0.12, 0.35), (50.0, 0.3, 0.45), (85.0, 0.15, 0.2))
+FULL_FRAME_DIAGONAL_MM = math.hypot(36.0, 24.0)
+# Standing height of adults (metres): mean and standard deviation, men and women together
+# (about 1.76 and 1.63 m, each about 0.07 m wide); the prior's mean phenotypes give 1.70 m.
+HEIGHT_PRIOR = (1.70, 0.09)
 LEAN_STD = 0.08  # radians: people stand upright; the camera's pitch explains the rest
 ROLL_STD = 0.1
 PITCH_STD = 0.6
@@ -89,7 +97,11 @@ class FitState:
         yaw: (1,) body rotation about the vertical; lean: (2,) about X and Z, radians.
         shape_delta: (S,) phenotypes minus the prior's mean (:data:`SHAPE_MEAN`).
         cam_rot: (2,) camera pitch and roll, radians. cam_ab: (2,) where the body's origin
-            projects (normalised coordinates). cam_logz: (1,) log depth of the origin, metres.
+            projects (normalised coordinates). cam_logz: (1,) log depth of the origin, metres,
+            at the reference focal length: the depth is ``exp(cam_logz + log_focal)``, so that
+            a change of focal length alone keeps the body's size in the image.
+        log_focal: (1,) log of the focal length over the reference one (the intrinsics the fit
+            was given); fitted only when the photo says nothing of its focal length.
         thickness: (P,) clothing thickness per body part (:data:`diffav.body.PART_NAMES`),
             metres, along the rest body's normals: what the mask shows beyond the bare body.
     """
@@ -104,6 +116,7 @@ class FitState:
     cam_ab: torch.Tensor
     cam_logz: torch.Tensor
     thickness: torch.Tensor
+    log_focal: torch.Tensor
 
     @classmethod
     def initial(cls, shape_dim: int, yaw: float, ab=(0.0, 0.0), depth: float = 3.0, dtype=torch.float32) -> FitState:
@@ -112,11 +125,12 @@ class FitState:
 
         return cls(z(len(BALL), 3), torch.full((len(HINGE),), 0.1, dtype=dtype), z(len(HINGE), 3), torch.tensor([yaw], dtype=dtype),
                    z(2), z(shape_dim), z(2), torch.tensor(ab, dtype=dtype), torch.tensor([math.log(depth)], dtype=dtype),
-                   torch.full((len(PART_NAMES),), THICKNESS_MEAN, dtype=dtype))
+                   torch.full((len(PART_NAMES),), THICKNESS_MEAN, dtype=dtype), z(1))
 
     def groups(self) -> dict[str, list[torch.Tensor]]:
         return {"camera": [self.yaw, self.cam_ab, self.cam_logz, self.cam_rot, self.lean],
-                "pose": [self.ball, self.hinge, self.hinge_residual], "shape": [self.shape_delta], "clothing": [self.thickness]}
+                "pose": [self.ball, self.hinge, self.hinge_residual], "shape": [self.shape_delta], "clothing": [self.thickness],
+                "focal": [self.log_focal]}
 
     def requires_grad_(self, on: bool = True) -> FitState:
         for t in self.__dict__.values():
@@ -200,7 +214,7 @@ class PhotoSpace:
         R0 = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=self.dtype))
         tilt = torch.stack([st.cam_rot[0], torch.zeros_like(st.cam_rot[0]), st.cam_rot[1]])
         R = roma.rotvec_to_rotmat(tilt) @ R0
-        z = st.cam_logz.exp()
+        z = (st.cam_logz + st.log_focal).exp()
         t = torch.cat([st.cam_ab * z, z])
         return R, t
 
@@ -216,3 +230,16 @@ class PhotoSpace:
             "camera": (st.lean / LEAN_STD).pow(2).sum() + (st.cam_rot[1] / ROLL_STD) ** 2 + (st.cam_rot[0] / PITCH_STD) ** 2,
             "clothing": (((st.thickness - THICKNESS_MEAN) / THICKNESS_STD) ** 2).sum() + (torch.relu(-st.thickness) / 0.002).pow(2).sum(),
         }
+
+
+def focal_prior_energy(focal_35mm: torch.Tensor, prior=FOCAL_PRIOR) -> torch.Tensor:
+    """Negative log density (up to a constant, times 2: the units of a squared standardised
+    value) of 35 mm-equivalent focal lengths ``focal_35mm`` (any shape, mm) under ``prior``
+    (see :data:`FOCAL_PRIOR`), in log focal length. Same shape as the input."""
+    x = torch.log(focal_35mm)[..., None]
+    mu = torch.tensor([math.log(m) for m, _, _ in prior], dtype=x.dtype)
+    sd = torch.tensor([s for _, s, _ in prior], dtype=x.dtype)
+    w = torch.tensor([w for *_, w in prior], dtype=x.dtype)
+    # each mode's peak is as high as its weight: a narrow mode is not favoured for its width
+    logp = torch.log(w) - 0.5 * ((x - mu) / sd) ** 2
+    return -2.0 * (torch.logsumexp(logp, -1) - math.log(float(w.max())))
