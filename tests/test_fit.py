@@ -213,6 +213,30 @@ def test_adam_and_cosine_decay_are_torchs_bit_for_bit():
     assert not torch.equal(a1, torch.zeros_like(a1))  # it did move
 
 
+def test_linear_decay_is_torchs_lambda_lr_bit_for_bit():
+    """diffav.fit.loop.linear_decay (the registration's schedule) sets the very rates torch's
+    LambdaLR of the same lambda sets, past the end of the decay too, on diffav's Adam."""
+    from diffav.fit.adam import Adam
+    from diffav.fit.loop import linear_decay
+
+    lam = lambda i: 1.0 - (1.0 - 0.1) * min(i / max(25 - 1, 1), 1.0)  # noqa: E731  (the old schedule's lambda)
+    ref_opt = torch.optim.Adam([{"params": [torch.zeros(2, requires_grad=True)], "lr": 0.015},
+                                {"params": [torch.zeros(1, requires_grad=True)], "lr": 3e-4}])
+    ref = torch.optim.lr_scheduler.LambdaLR(ref_opt, lam)
+    opt = Adam([{"params": [torch.zeros(2, requires_grad=True)], "lr": 0.015},
+                {"params": [torch.zeros(1, requires_grad=True)], "lr": 3e-4}])
+    mine = linear_decay(opt, 25)
+    seen, want = [], []
+    for _ in range(30):
+        want.append([g["lr"] for g in ref_opt.param_groups])
+        seen.append([g["lr"] for g in opt.param_groups])
+        ref_opt.step()
+        ref.step()
+        mine.step()
+    assert seen == want
+    assert seen[0] == [0.015, 3e-4] and seen[-1] == [0.015 * lam(29), 3e-4 * lam(29)] and lam(29) == pytest.approx(0.1)
+
+
 def _square_points(x0, y0, x1, y1, step=0.5):
     """(N, 2) float64 grid points filling the box [x0, x1] x [y0, y1] (a toy body's projection)."""
     xs, ys = np.meshgrid(np.arange(x0, x1 + 1e-9, step), np.arange(y0, y1 + 1e-9, step))

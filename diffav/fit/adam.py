@@ -1,12 +1,12 @@
-"""Adam and a cosine schedule for the fits, without ``torch.optim``.
+"""Adam and its schedules for the fits, without ``torch.optim``.
 
 ``torch.optim.Optimizer`` wraps its methods in ``torch._disable_dynamo``, which imports all of
 ``torch._dynamo`` the first time one is called: 3.1 s of a fresh ``diffav avatar`` process on 2
 cores (the photo fit is its only optimiser), more than the whole keypoint fit. :class:`Adam` is
 ``torch.optim.Adam``'s update as torch runs it on the CPU (its single-tensor path, the same
 floating-point operations in the same order, so the same bits), and :class:`CosineDecay` is
-``torch.optim.lr_scheduler.CosineAnnealingLR``'s recursion; tests/test_fit.py compares both
-with torch's.
+``torch.optim.lr_scheduler.CosineAnnealingLR``'s recursion, :class:`LinearDecay` the
+``LambdaLR`` of :func:`diffav.fit.loop.linear_decay`; tests/test_fit.py compares them with torch's.
 """
 
 from __future__ import annotations
@@ -79,6 +79,31 @@ class CosineDecay:
                 g["lr"] = g["lr"] + (base - self.eta_min) * (1 - math.cos(math.pi / T)) / 2
             else:
                 g["lr"] = (1 + math.cos(math.pi * e / T)) / (1 + math.cos(math.pi * (e - 1) / T)) * (g["lr"] - self.eta_min) + self.eta_min
+
+
+class LinearDecay:
+    """Every group's rate falls linearly from its start to ``final`` of it over ``steps`` steps,
+    then stays: ``base * (1 - (1 - final) * min(n / max(steps - 1, 1), 1))`` for the n-th step,
+    as ``LambdaLR(opt, that lambda)`` sets it (the same product, so the same bits). Set on
+    construction, stepped once after each optimiser step. ``opt``: an :class:`Adam` or any
+    optimiser with ``param_groups``."""
+
+    def __init__(self, opt, steps: int, final: float = 0.1):
+        self.opt, self.steps, self.final, self.n = opt, steps, final, 0
+        self.base_lrs = [g["lr"] for g in opt.param_groups]
+        self._apply()
+
+    def factor(self, n: int) -> float:
+        return 1.0 - (1.0 - self.final) * min(n / max(self.steps - 1, 1), 1.0)
+
+    def _apply(self) -> None:
+        f = self.factor(self.n)
+        for g, base in zip(self.opt.param_groups, self.base_lrs):
+            g["lr"] = base * f
+
+    def step(self) -> None:
+        self.n += 1
+        self._apply()
 
 
 class LinearWarmup:

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 
 import torch
 
+from diffav.fit.adam import LinearDecay
+
 
 @dataclass
 class Trace:
@@ -40,12 +42,13 @@ class Trace:
         return self.values[-1] if self.values else None
 
 
-def minimise(opt: torch.optim.Optimizer, iters: int, step: Callable, *, snapshot: Callable | None = None,
+def minimise(opt, iters: int, step: Callable, *, snapshot: Callable | None = None,
              scheduler=None, after_step: Callable | None = None, progress: Callable | None = None) -> Trace:
     """``iters`` steps of ``opt`` on ``step``.
 
     Args:
-        opt: the optimiser, over the leaves ``step`` differentiates.
+        opt: the optimiser (a :class:`~diffav.fit.adam.Adam`: torch.optim's first step imports
+            torch._dynamo), over the leaves ``step`` differentiates.
         step: ``step(i) -> loss`` or ``(loss, value)``: the scalar to back-propagate, and the
             float the iteration is ranked and recorded by (default: the loss itself).
         snapshot: ``() -> state``, called when an iteration's value is the best so far (after
@@ -76,10 +79,11 @@ def minimise(opt: torch.optim.Optimizer, iters: int, step: Callable, *, snapshot
     return trace
 
 
-def linear_decay(opt: torch.optim.Optimizer, steps: int, final: float = 0.1):
+def linear_decay(opt, steps: int, final: float = 0.1) -> LinearDecay:
     """Every learning rate decays linearly to ``final`` of its start over ``steps``: Adam at a
-    constant rate keeps wandering in the noise of sampled correspondences or renders."""
-    return torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 1.0 - (1.0 - final) * min(i / max(steps - 1, 1), 1.0))
+    constant rate keeps wandering in the noise of sampled correspondences or renders. ``opt``:
+    a :class:`~diffav.fit.adam.Adam` (or any optimiser with ``param_groups``)."""
+    return LinearDecay(opt, steps, final)
 
 
 @contextlib.contextmanager

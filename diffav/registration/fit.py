@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from diffav.core.geometry import uniform_laplacian
+from diffav.fit.adam import Adam
 from diffav.fit.loop import linear_decay, minimise
 from diffav.fit.prior import SHAPE_MEAN, PoseSpace
 from diffav.fit.surface import SurfaceTarget, surface_energy
@@ -160,10 +161,11 @@ class KeypointTerm:
         return total / max(int(self.valid.sum()), 1)
 
 
-def _adam(groups) -> torch.optim.Adam:
+def _adam(groups) -> Adam:
     """Adam with one step size per tensor: ``groups`` ((tensor, lr), ...); metres for
-    translations and vertices, radians for rotations."""
-    return torch.optim.Adam([{"params": [p], "lr": lr} for p, lr in groups])
+    translations and vertices, radians for rotations. diffav's own (torch.optim's first step
+    imports torch._dynamo, about 3 s; the same bits, see :mod:`diffav.fit.adam`)."""
+    return Adam([{"params": [p], "lr": lr} for p, lr in groups])
 
 
 def _yaw_vec(yaw: float) -> torch.Tensor:

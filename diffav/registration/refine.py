@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from diffav.core.geometry import uniform_laplacian
+from diffav.fit.adam import Adam
 from diffav.fit.loop import minimise
 from diffav.fit.surface import SurfaceTarget, surface_energy
 from diffav.fit.terms import laplacian_energy
@@ -120,7 +121,7 @@ def refine_registration(body, space, fit: ScanFit, scan, target: SurfaceTarget, 
     before = evaluate(A0)
     A = A0.clone().requires_grad_()
     L = uniform_laplacian(faces, body.num_vertices)
-    opt = torch.optim.Adam([A], lr=cfg.lr)
+    opt = Adam([A], lr=cfg.lr)  # diffav's: torch.optim's first step imports torch._dynamo
     t0 = time.perf_counter()
 
     def step(it):
