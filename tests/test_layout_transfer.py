@@ -210,7 +210,7 @@ def _incomplete(avatar, tmp_path):
     ("bad_size", "--size must be 16..8192"),
 ])
 def test_export_bad_input_is_one_line_exit_2_nothing_written(case, expect, avatar, xatlas_obj, tmp_path, capsys):
-    from diffav.cli.layout_cmd import main
+    from diffav.cli.main import main
 
     folder, target, extra = avatar, xatlas_obj, []
     if case == "no_uv":
@@ -225,7 +225,7 @@ def test_export_bad_input_is_one_line_exit_2_nothing_written(case, expect, avata
         extra = ["--size", "100000"]
     out = tmp_path / "out"
     capsys.readouterr()
-    assert main([str(folder), "--layout", str(target), "--out", str(out), "--size", "64", *extra]) == 2
+    assert main(["export", str(folder), "--layout", str(target), "--out", str(out), "--size", "64", *extra]) == 2
     err = capsys.readouterr().err.strip()
     assert expect in err and len(err.splitlines()) == 1, err
     if case == "off_body":  # the distance is reported: the mesh is 1 m to the side
@@ -244,7 +244,7 @@ def _shifted(line: str) -> str:
     ("missing", "incomplete: not a complete avatar folder, missing fit.json"),
 ])
 def test_import_bad_input_is_one_line_exit_2_nothing_written(case, expect, avatar, xatlas_obj, tmp_path, capsys):
-    from diffav.cli.layout_cmd import import_main
+    from diffav.cli.main import main
     from diffav.io.images import write_png
 
     texture, folder, source = tmp_path / "tex.png", avatar, xatlas_obj
@@ -259,10 +259,30 @@ def test_import_bad_input_is_one_line_exit_2_nothing_written(case, expect, avata
         folder = _incomplete(avatar, tmp_path)
     out = tmp_path / "out"
     capsys.readouterr()
-    assert import_main([str(texture), "--layout", str(source), str(folder), "--out", str(out)]) == 2
+    assert main(["import-texture", str(texture), "--layout", str(source), str(folder), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert expect in err and len(err.splitlines()) == 1, err
     assert not out.exists() and not list(tmp_path.glob(".out.*"))
+
+
+def test_rest_pose_surface(avatar, body, tmp_path):
+    """--pose rest: a mesh that lies on the clothed avatar in Anny's rest pose (the GLB's bind
+    pose; the avatar's own mesh there, its layout turned and shrunk) is found on it; --pose
+    fitted (the generated subject's A-pose) finds much of it off the body."""
+    from diffav.avatar.export import obj_text
+    from diffav.edit.folder import read_avatar
+    from diffav.edit.layout import export_layout
+    from diffav.edit.writer import build_avatar
+
+    av = build_avatar(body, read_avatar(avatar))
+    a = np.radians(30.0)
+    uv = 0.5 + ((av.uv - 0.5) @ np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])) * 0.68
+    target = tmp_path / "rest.obj"
+    target.write_bytes(obj_text(av.rest_vertices, uv, av.faces, av.uv_faces, "none.mtl", "rest"))
+    rest = export_layout(avatar, target, size=128, pose="rest")
+    assert rest.report["covered_fraction"] == 1.0 and rest.report["distance_mm"]["median"] < 0.1
+    fitted = export_layout(avatar, target, size=128, pose="fitted", min_coverage=0.0)
+    assert fitted.report["covered_fraction"] < 0.9 and fitted.report["distance_mm"]["max"] > 50
 
 
 def test_obj_reader_reads_polygons_and_relative_indices(tmp_path):
