@@ -67,3 +67,29 @@ def test_gif_is_what_pillow_writes_for_the_rgb_frames(tmp_path, size):
     assert path.read_bytes() == ref.getvalue()
     back = iio.imread(path, index=None)
     assert back.shape[:3] == (4, *small[0].shape[:2])
+
+
+def test_avatar_vertices_are_the_body_models_bit_for_bit(avatar, body):
+    """The repose and reshape films pose the avatar through fit.skinning.posed_vertices (one
+    skinning): the same operations as ``body(pose, shape, offsets)``, so the same bits, in a new
+    pose and in a new shape (whose offsets are decoded again from the displacement map)."""
+    from diffav.photo.animate import avatar_vertices
+    from diffav.uv.displacement import decode_displacement
+
+    rng = np.random.default_rng(3)
+    poses = np.stack([avatar.pose, avatar.pose + rng.normal(0, 0.15, avatar.pose.shape)]).astype(np.float32)
+    shapes = np.stack([avatar.shape, np.clip(avatar.shape + 0.2, 0, 1)]).astype(np.float32)
+    faces, uv, uvf = body.faces.cpu().numpy(), body.uv.cpu().numpy(), body.uv_faces.cpu().numpy()
+    with torch.no_grad():
+        for given in (None, shapes):
+            got = avatar_vertices(body, avatar, poses, given)
+            for i, v in enumerate(got):
+                shape = torch.from_numpy(avatar.shape if given is None else given[i])[None].to(body.dtype)
+                offsets = torch.from_numpy(avatar.offsets)[None].to(body.dtype)
+                if given is not None:
+                    bare = body(shape=shape).rest_vertices[0]
+                    offsets = decode_displacement(torch.from_numpy(avatar.displacement).to(bare.dtype), bare, faces, uv, uvf)[None]
+                want = body(pose=torch.from_numpy(poses[i])[None], shape=shape, offsets=offsets).vertices[0].numpy()
+                assert v.dtype == np.float32 and v.shape == (body.num_vertices, 3)
+                np.testing.assert_array_equal(v, want)
+    assert not np.array_equal(got[0], got[1])  # the second pose moved it

@@ -196,11 +196,11 @@ def _repose_walk(body, monkeypatch, tmp_path):
 
     seen = {}
 
-    def posed_vertices(body, avatar, poses, shapes=None):
+    def avatar_vertices(body, avatar, poses, shapes=None):
         seen["poses"] = poses
         return []
 
-    monkeypatch.setattr(animate, "posed_vertices", posed_vertices)
+    monkeypatch.setattr(animate, "avatar_vertices", avatar_vertices)
     monkeypatch.setattr(animate, "film_frames", lambda *a, **k: [])
     monkeypatch.setattr(diffav.render.outputs, "write_animation", lambda path, frames, fps=12: path)
     pose = np.zeros((body.num_joints, 3), np.float32)

@@ -107,8 +107,11 @@ def _yaw(root_rotvec) -> float:
 
 
 @torch.no_grad()
-def posed_vertices(body, avatar, poses: np.ndarray, shapes: np.ndarray | None = None) -> list[np.ndarray]:
-    """Avatar vertices for each pose (N, J, 3) (and shape (N, S); the avatar's when None)."""
+def avatar_vertices(body, avatar, poses: np.ndarray, shapes: np.ndarray | None = None) -> list[np.ndarray]:
+    """(V, 3) float32 world vertices of the avatar, clothing offsets included, for each pose
+    (N, J, 3) (and shape (N, S); the avatar's when None): ``body(pose, shape, offsets).vertices``
+    through :func:`diffav.fit.skinning.posed_vertices` (one skinning instead of forward's two)."""
+    from diffav.fit.skinning import posed_vertices
     from diffav.uv.displacement import decode_displacement
 
     faces, uv, uvf = body.faces.cpu().numpy(), body.uv.cpu().numpy(), body.uv_faces.cpu().numpy()
@@ -120,7 +123,7 @@ def posed_vertices(body, avatar, poses: np.ndarray, shapes: np.ndarray | None = 
         if shapes is not None:
             bare = body(shape=shape).rest_vertices[0]
             offsets = decode_displacement(disp.to(bare.dtype), bare, faces, uv, uvf)[None]
-        v = body(pose=torch.from_numpy(pose)[None].to(body.dtype), shape=shape, offsets=offsets).vertices[0]
+        v = posed_vertices(body, torch.from_numpy(pose)[None].to(body.dtype), shape, offsets)[0]
         out.append(v.cpu().numpy().astype(np.float32))
     return out
 
@@ -169,7 +172,7 @@ def animations(out: Path, body, avatar, cfg, film: AvatarFilm | None = None) -> 
                 poses = _blend(avatar.pose, target[0], REPOSE_FRAMES)
             else:
                 poses = target
-        verts = posed_vertices(body, avatar, poses)
+        verts = avatar_vertices(body, avatar, poses)
         paths["repose"] = write_animation(out / f"repose{ext}", film_frames(avatar, verts, cfg.turntable_res, cfg.spp), fps=8)
     if cfg.reshape:
         from diffav.body.anny_body import PHENOTYPES
@@ -178,6 +181,6 @@ def animations(out: Path, body, avatar, cfg, film: AvatarFilm | None = None) -> 
         for k, v in parse_reshape(cfg.reshape).items():
             target[PHENOTYPES.index(k)] = v
         shapes = _blend(avatar.shape, target, RESHAPE_FRAMES)
-        verts = posed_vertices(body, avatar, np.repeat(avatar.pose[None], RESHAPE_FRAMES, 0), shapes)
+        verts = avatar_vertices(body, avatar, np.repeat(avatar.pose[None], RESHAPE_FRAMES, 0), shapes)
         paths["reshape"] = write_animation(out / f"reshape{ext}", film_frames(avatar, verts, cfg.turntable_res, cfg.spp), fps=8)
     return paths
