@@ -368,7 +368,7 @@ def test_demo_runs_as_a_user_with_no_ground_truth_input(tiny_models, tmp_path, b
     assert report["mode"] == "as a user" and report["ground_truth_inputs"] == []
     labels = f"parser ({shipped_parser_path().name})" if shipped_parser_path().is_file() else "body-part prior (no garment parser found)"
     assert report["inputs"] == {"mask": "mediapipe", "keypoints": "mediapipe", "labels": labels,
-                                "focal": "default 35 mm-equivalent 50 mm"}
+                                "focal": "default 35 mm-equivalent 42 mm"}
     job = report["avatar_job"]
     assert job["photo"] == str(out / "photo.png") and job["settings"]["mask"] is None and job["settings"]["focal_px"] is None
     assert set(report["timings_s"]) >= {"load", *STAGES[:-1], "total"}
@@ -381,7 +381,8 @@ def test_demo_runs_as_a_user_with_no_ground_truth_input(tiny_models, tmp_path, b
     assert [v["camera"] for v in tr["novel_views"]] == ["yaw_90", "yaw_180"]
     # The unseen views with this short fit: 0.54 (yaw 90) on an AVX2 EPYC; a fit turned away: 0.44.
     assert all(v["pixels"] > 0 and 0.4 < v["silhouette_iou"] <= 1 for v in tr["novel_views"]), tr["novel_views"]
-    assert tr["alignment"]["focal_px"]["used"] != pytest.approx(tr["alignment"]["focal_px"]["true"], rel=0.05)
+    # The default's focal length, not the truth's (which it nearly equals since issue 23: 42 mm is a 40 degree photo's).
+    assert tr["alignment"]["focal_px"]["used"] == pytest.approx(42 * math.hypot(192, 192) / math.hypot(36, 24), rel=1e-6)
     assert set(tr["uv"]) >= {"texture_psnr", "segmentation_accuracy", "displacement_mae_mm", "avatar_texture_psnr"}
     assert read_image(out / "photo.png").shape == (192, 192, 3)
     assert read_image(out / "report.png").shape[1] == 4 * 224  # two truth-avatar pairs: the widest row

@@ -67,7 +67,12 @@ class PhotoAvatarConfig:
             predicts the clothing from the segmentation chosen.
         parser: garment parser weights (.safetensors); None: the shipped one, if any.
         focal_px: focal length in pixels of the original photo; None: EXIF, else focal_35mm.
-        focal_35mm: 35 mm-equivalent focal length used when the photo has no EXIF focal.
+        focal_35mm: 35 mm-equivalent focal length used when the photo has no EXIF focal. 42 mm:
+            the middle, in log focal length, of phones' main cameras (24-28 mm) and 50-85 mm
+            lenses, and on the validation seed (31, 3 photos as a user) the best of 36, 42 and
+            50 mm (fitted / true hip depth 0.94-1.01 with the height prior, 1.09-1.14 at 50 mm).
+            The synthetic photos are all 40 degrees (42 mm) wide, so this suits them best; one
+            photo does not tell its focal length (see :mod:`diffav.photo.fit`).
         max_side: the job works on the photo scaled to at most this many pixels.
         refine: optimise a small camera/pose correction, the outline (per-vertex) and the seen texels against the photo.
         refine_iters: refinement iterations of the pose, camera and clothing thickness.
@@ -107,7 +112,7 @@ class PhotoAvatarConfig:
     completion: str = "guided"
     parser: str | None = None
     focal_px: float | None = None
-    focal_35mm: float = 50.0
+    focal_35mm: float = 42.0
     max_side: int = 1024
     refine: bool = False
     refine_iters: int = 25
