@@ -389,7 +389,7 @@ def export_layout(avatar_dir: str | Path, target: str | Path, size: int = 1024, 
     Raises:
         InputError: a bad avatar folder, target mesh (no UVs, not on the avatar's surface) or option.
     """
-    from diffav.uv import dilate_map
+    from diffav.uv.raster import nearest_valid
 
     size = _check_size(size, "--size")
     _check_limits(max_distance, min_coverage)
@@ -407,13 +407,13 @@ def export_layout(avatar_dir: str | Path, target: str | Path, size: int = 1024, 
     baked = corr.near(max_distance)
     tex[baked] = tex_n[near]
     seg[baked] = lab_n[near].astype(np.uint8)
-    # Only off-layout texels take gutter values: a layout texel that was too far stays black.
-    src_mask = baked
-    fill_ok = ~corr.mask
     g = _gutter(size)
-    tex = np.where(fill_ok[..., None], dilate_map(tex, src_mask, g), tex)
-    seg = np.where(fill_ok, dilate_map(seg, src_mask, g), seg)
-    gutter = int((fill_ok & (dilate_map(src_mask.astype(np.uint8), src_mask, g) > 0)).sum())
+    src, fill = nearest_valid(baked, g)
+    # Only off-layout texels take gutter values: a layout texel that was too far stays black.
+    gutter_texels = fill & ~corr.mask
+    tex[gutter_texels] = tex.reshape(-1, 3)[src[gutter_texels]]
+    seg[gutter_texels] = seg.ravel()[src[gutter_texels]]
+    gutter = int(gutter_texels.sum())
     n_layout = int(corr.mask.sum())
     report = {
         "format": "diffav-layout-export-1",
