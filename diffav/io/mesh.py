@@ -1,15 +1,22 @@
-"""Reading meshes with trimesh (OBJ+MTL with a texture, PLY with vertex colours, GLB, ...)."""
+"""Reading meshes with trimesh (OBJ+MTL with a texture, PLY with vertex colours, GLB, ...), and
+diffav's one OBJ writer (:func:`write_obj`: OBJ + MTL + PNG written as a set, texture
+coordinates indexed apart from the vertices)."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from diffav.core.mesh import RenderMesh
 from diffav.errors import InputError
-from diffav.io.images import read_image, srgb_to_linear
+from diffav.io.atomic import write_bytes
+from diffav.io.images import read_image, srgb_to_linear, write_png
 
 log = logging.getLogger(__name__)
 
@@ -216,3 +223,72 @@ def bounds(meshes: list[RenderMesh]) -> tuple[np.ndarray, np.ndarray]:
     lo = np.min([m.vertices.min(0) for m in meshes], axis=0)
     hi = np.max([m.vertices.max(0) for m in meshes], axis=0)
     return lo, hi
+
+
+def obj_bytes(vertices, faces, uv=None, uv_faces=None, *, comment: str = "diffav mesh", mtl: str | None = None,
+              material: str | None = None) -> bytes:
+    """An OBJ file: ``v`` (6 decimals), then with ``uv`` (T, 2) and ``uv_faces`` (F, 3) ``vt`` and
+    ``f v/vt`` triangles whose texture coordinates are indexed apart from the vertices (as OBJ
+    allows, so a UV seam needs no split vertices), else ``f v`` triangles; 1-based.
+
+    Args:
+        vertices: (V, 3); faces: (F, 3) 0-based vertex indices.
+        comment: the first line's text, after ``# ``.
+        mtl: the material library to name (``mtllib``), and ``material`` the material to use
+            from it (``usemtl``; default: the library's stem); None: no material.
+    """
+    v = np.asarray(vertices, np.float64)
+    head = f"# {comment}\n"
+    if mtl is not None:
+        head += f"mtllib {mtl}\nusemtl {material or Path(mtl).stem}\n"
+    # One %-format over a flat tuple is about 10x faster than np.savetxt.
+    parts = [head, ("v %.6f %.6f %.6f\n" * len(v)) % tuple(v.ravel())]
+    if uv is not None:
+        t = np.asarray(uv, np.float64)
+        f = np.stack([np.asarray(faces) + 1, np.asarray(uv_faces) + 1], axis=2).reshape(-1, 6)
+        parts += [("vt %.6f %.6f\n" * len(t)) % tuple(t.ravel()), ("f %d/%d %d/%d %d/%d\n" * len(f)) % tuple(f.ravel().tolist())]
+    else:
+        f = np.asarray(faces) + 1
+        parts.append(("f %d %d %d\n" * len(f)) % tuple(f.ravel().tolist()))
+    return "".join(parts).encode()
+
+
+def mtl_bytes(material: str, texture: str) -> bytes:
+    """A diffuse-only material (Kd 1, so viewers show the texture as it is) that names ``texture``."""
+    return f"newmtl {material}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd {texture}\n".encode()
+
+
+def write_obj(path: str | Path, vertices, faces, uv=None, uv_faces=None, texture8: np.ndarray | None = None, *,
+              comment: str = "diffav mesh", material: str | None = None) -> dict[str, Path]:
+    """Write ``path`` (.obj) and, with ``texture8``, its ``.mtl`` and ``.png`` beside it (same
+    stem), atomically as a set: the files are written into a temporary folder beside the target
+    and then moved in, the OBJ last, so a reader that finds the OBJ also finds the material and
+    texture it names, and a killed write leaves no half-written file under a final name.
+
+    Args:
+        vertices, faces, uv, uv_faces: as :func:`obj_bytes` (the texture needs ``uv``).
+        texture8: (H, W, 3) uint8 sRGB texture, or None (an OBJ alone, naming no material).
+        comment: the OBJ's first line. material: the material's name (default: the file's stem).
+
+    Returns:
+        the paths written, by kind (``png``, ``mtl``, ``obj``), in the order they were moved in.
+    """
+    path = Path(path)
+    stem = path.stem or "mesh"
+    if texture8 is None:
+        return {"obj": write_bytes(path.with_suffix(".obj"), obj_bytes(vertices, faces, uv, uv_faces, comment=comment))}
+    if uv is None:
+        raise ValueError("write_obj: a texture needs texture coordinates (uv, uv_faces)")
+    material = material or stem
+    final = {"png": path.with_suffix(".png"), "mtl": path.with_suffix(".mtl"), "obj": path.with_suffix(".obj")}
+    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{stem}.obj."))
+    try:
+        write_png(tmp / final["png"].name, texture8)
+        write_bytes(tmp / final["mtl"].name, mtl_bytes(material, final["png"].name))
+        write_bytes(tmp / final["obj"].name, obj_bytes(vertices, faces, uv, uv_faces, comment=comment, mtl=final["mtl"].name, material=material))
+        for kind in ("png", "mtl", "obj"):  # the OBJ last: it is what readers look for
+            os.replace(tmp / final[kind].name, final[kind])
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            shutil.rmtree(tmp)
+    return final

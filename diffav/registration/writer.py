@@ -4,7 +4,8 @@ atomic and ``params.json`` last.
 
 - ``scan.obj``, ``scan.mtl``, ``scan.png``: the scan in the diffav frame (Y up, facing +Z,
   metres), its texture coordinates re-parameterised into the body's UV layout, and the colour
-  baked at ``texture_res``; left without material when the scan had no colour.
+  baked at ``texture_res``; left without material when the scan had no colour. Written by
+  :func:`diffav.io.mesh.write_obj` (the three as a set, the OBJ last).
 - ``scan_face_labels.npy``: per-face labels (given, or read from the stitched segmentation).
 - ``gt_texture.png``, ``gt_segmentation.png``, ``gt_displacement.exr``, ``registration.npz``
   (float32 ``pose`` (J, 3), ``shape`` (6,), ``offsets`` (V, 3) rest pose, ``vertices`` (V, 3)).
@@ -22,25 +23,7 @@ import numpy as np
 
 from diffav.io.atomic import write_bytes, write_json
 from diffav.io.images import linear_to_srgb8, write_exr, write_png
-
-
-def obj_text(vertices, faces, uv=None, uv_faces=None, mtl: str | None = "scan.mtl") -> bytes:
-    """An OBJ: ``v`` (metres, 6 decimals), and ``vt`` + ``f v/vt`` when uv is given."""
-    v = np.asarray(vertices, np.float64)
-    head = "# diffav registered scan\n" + (f"mtllib {mtl}\nusemtl scan\n" if mtl else "")
-    parts = [head, ("v %.6f %.6f %.6f\n" * len(v)) % tuple(v.ravel())]
-    if uv is not None:
-        t = np.asarray(uv, np.float64)
-        f = np.stack([np.asarray(faces) + 1, np.asarray(uv_faces) + 1], axis=2).reshape(-1, 6)
-        parts += [("vt %.6f %.6f\n" * len(t)) % tuple(t.ravel()), ("f %d/%d %d/%d %d/%d\n" * len(f)) % tuple(f.ravel().tolist())]
-    else:
-        f = np.asarray(faces) + 1
-        parts.append(("f %d %d %d\n" * len(f)) % tuple(f.ravel().tolist()))
-    return "".join(parts).encode()
-
-
-def mtl_text(texture: str = "scan.png") -> bytes:
-    return f"newmtl scan\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd {texture}\n".encode()
+from diffav.io.mesh import write_obj
 
 
 def npz_bytes(**arrays) -> bytes:
@@ -68,14 +51,13 @@ def write_registered_subject(folder: Path, result) -> list[str]:
         files.append(name)
 
     scan = result.scan
-    textured = result.texture is not None
-    if textured:
-        put("scan.obj", write_bytes, obj_text(scan.vertices, scan.faces, result.scan_uv, result.scan_uv_faces))
-        put("scan.mtl", write_bytes, mtl_text())
-        put("scan.png", write_png, linear_to_srgb8(result.texture.texture))
+    texture8 = linear_to_srgb8(result.texture.texture) if result.texture is not None else None
+    # scan.obj with scan.mtl and scan.png as a set (no material without colour).
+    obj = write_obj(folder / "scan.obj", scan.vertices, scan.faces, result.scan_uv, result.scan_uv_faces, texture8,
+                    comment="diffav registered scan")
+    files += [obj[k].name for k in ("obj", "mtl", "png") if k in obj]
+    if texture8 is not None:
         put("gt_texture.png", write_png, result.gt_texture)
-    else:
-        put("scan.obj", write_bytes, obj_text(scan.vertices, scan.faces, result.scan_uv, result.scan_uv_faces, mtl=None))
     if result.face_labels is not None:
         put("scan_face_labels.npy", write_bytes, npy_bytes(np.asarray(result.face_labels, np.uint8)))
     if result.segmentation is not None:
