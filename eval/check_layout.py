@@ -82,12 +82,12 @@ def render_check(folder: Path, xa: Path, size: int, out: Path, res: int, spp: in
 
     from diffav.avatar.assemble import avatar_render_mesh
     from diffav.avatar.rerender import lit_scene, render_view
+    from diffav.body.posing import facing_yaw
     from diffav.core.mesh import body_render_mesh
     from diffav.edit.folder import read_avatar
     from diffav.edit.layout import import_texture, read_layout_mesh
     from diffav.edit.writer import build_avatar
     from diffav.io.images import srgb_to_linear, to_uint8, write_png
-    from diffav.photo.animate import _yaw
     from diffav.registration.bake import texel_surface
     from diffav.render.camera import orbit_camera
     from diffav.render.framing import framing
@@ -116,7 +116,7 @@ def render_check(folder: Path, xa: Path, size: int, out: Path, res: int, spp: in
               "xatlas": body_render_mesh(src.vertices, src.faces, src.uv, src.uv_faces,
                                          texture=srgb_to_linear(tex8.astype(np.float32) / 255), name="xatlas")[0]}
     rig = framing(av.vertices.min(0) - 0.03, av.vertices.max(0) + 0.03, fov=40.0)
-    yaw0 = _yaw(av.pose[0])
+    yaw0 = facing_yaw(av.pose[0])
     rec = {"import_s": round(t_import, 2), "texel_de00_median": round(texel_de, 3), "views": {}}
     for name, yaw in (("front", 0.0), ("back", np.pi)):
         cam = orbit_camera(yaw0 + yaw, res, res, rig, name)

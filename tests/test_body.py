@@ -112,3 +112,19 @@ def test_bad_shapes_raise(body):
         body(offsets=torch.zeros(1, 10, 3))
     with pytest.raises(ValueError, match="batch"):
         body(pose=torch.zeros(2, body.num_joints, 3), shape=torch.full((3, 6), 0.5))
+
+
+def test_facing_yaw_reads_the_turn_about_the_vertical_only():
+    """facing_yaw: a turn about +Y by a is yaw a (wrapped to (-pi, pi]); a tilt about X or Z on
+    top leaves the yaw where the front points, and the rest pose faces +Z (yaw 0)."""
+    import roma
+
+    from diffav.body.posing import facing_yaw
+
+    assert facing_yaw(np.zeros(3, np.float32)) == 0.0
+    for a in (-2.5, -0.3, 0.7, 3.0):
+        assert facing_yaw([0.0, a, 0.0]) == pytest.approx(a, abs=1e-12)
+        tilt = roma.rotvec_to_rotmat(torch.tensor([0.4, 0.0, 0.0], dtype=torch.float64))  # nod about X first
+        root = roma.rotmat_to_rotvec(roma.rotvec_to_rotmat(torch.tensor([0.0, a, 0.0], dtype=torch.float64)) @ tilt)
+        assert facing_yaw(root.numpy()) == pytest.approx(a, abs=1e-9)
+    assert facing_yaw([0.0, 4.0, 0.0]) == pytest.approx(4.0 - 2 * math.pi, abs=1e-12)

@@ -10,6 +10,8 @@ and the procedural walk (:mod:`diffav.anim.pose`) both build on it.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from diffav.body.anny_body import ANNY_TO_WORLD
@@ -20,6 +22,18 @@ _C = ANNY_TO_WORLD.numpy()
 def _to_anny(rotvec_world) -> np.ndarray:
     """(3,) world-axis rotation vector -> Anny's axes (world = C @ anny)."""
     return _C.T @ np.asarray(rotvec_world, np.float64)
+
+
+def facing_yaw(root_rotvec) -> float:
+    """Yaw (radians, about +Y, 0 facing +Z) of a global orientation ``root_rotvec`` (3,) world
+    axis-angle (a pose's ``pose[0]``): where the body's front (+Z at rest) points, in float64.
+    A camera orbit that adds this yaw sees the body from the same side whatever way it turns."""
+    import roma
+    import torch
+
+    R = roma.rotvec_to_rotmat(torch.as_tensor(np.asarray(root_rotvec, np.float64))).numpy()
+    f = R @ np.array([0.0, 0.0, 1.0])
+    return math.atan2(f[0], f[2])
 
 
 def _unit(v) -> np.ndarray:

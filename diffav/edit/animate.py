@@ -18,7 +18,8 @@ def length_frames(av, sleeve, legs, completer, length_model, body, film, frames:
 
     from diffav.edit.ops import estimate_lengths, length_edit
     from diffav.edit.writer import build_avatar
-    from diffav.photo.animate import AvatarFilm, _yaw
+    from diffav.body.posing import facing_yaw
+    from diffav.photo.animate import AvatarFilm
     from diffav.render.camera import orbit_camera
 
     s0, l0 = estimate_lengths(av.segmentation, body)
@@ -30,6 +31,6 @@ def length_frames(av, sleeve, legs, completer, length_model, body, film, frames:
         avatar = build_avatar(body, length_edit(av, s, lg, completer, length_model, body).maps)
         f = AvatarFilm(avatar, film.res, film.spp)
         if cam is None:
-            cam = orbit_camera(_yaw(avatar.pose[0]) + math.radians(25.0), film.res, film.res, replace(f.rig, elevation=0.1), "length")
+            cam = orbit_camera(facing_yaw(avatar.pose[0]) + math.radians(25.0), film.res, film.res, replace(f.rig, elevation=0.1), "length")
         out.append(f.frame(cam, seed=k))
     return out

@@ -56,11 +56,12 @@ def views_of(avatar, film: FilmSettings, yaws=(0.0, 180.0)) -> list[np.ndarray]:
     """(res, res, 3) uint8 renders of the avatar from the front-relative yaws (degrees)."""
     from dataclasses import replace
 
-    from diffav.photo.animate import AvatarFilm, _yaw
+    from diffav.body.posing import facing_yaw
+    from diffav.photo.animate import AvatarFilm
     from diffav.render.camera import orbit_camera
 
     f = AvatarFilm(avatar, film.res, film.spp)
-    yaw0 = _yaw(avatar.pose[0])
+    yaw0 = facing_yaw(avatar.pose[0])
     rig = replace(f.rig, elevation=0.1)
     return [f.frame(orbit_camera(yaw0 + math.radians(y), film.res, film.res, rig, f"edit_{y:g}"), seed=i) for i, y in enumerate(yaws)]
 

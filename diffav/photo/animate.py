@@ -24,6 +24,7 @@ from diffav.anim.pose import (  # noqa: F401  (re-exports: the pose files are th
     shipped_poses,
     walk_cycle,
 )
+from diffav.body.posing import facing_yaw
 from diffav.errors import InputError
 
 RESHAPE_FRAMES = 16
@@ -92,18 +93,9 @@ def turntable(avatar, views: int, res: int, spp: int, film: AvatarFilm | None = 
     from diffav.render.camera import orbit_camera
 
     film = film or AvatarFilm(avatar, res, spp)
-    yaw0 = _yaw(avatar.pose[0])
+    yaw0 = facing_yaw(avatar.pose[0])
     cams = [orbit_camera(yaw0 + 2 * math.pi * i / views, res, res, replace(film.rig, elevation=0.15), f"turntable_{i:03d}") for i in range(views)]
     return [film.frame(c, seed=i) for i, c in enumerate(cams)]
-
-
-def _yaw(root_rotvec) -> float:
-    """Yaw (about +Y) of a global orientation: where the body's front (+Z) points."""
-    import roma
-
-    R = roma.rotvec_to_rotmat(torch.as_tensor(np.asarray(root_rotvec, np.float64))).numpy()
-    f = R @ np.array([0.0, 0.0, 1.0])
-    return math.atan2(f[0], f[2])
 
 
 @torch.no_grad()
@@ -132,7 +124,7 @@ def film_frames(avatar, vertex_list: list[np.ndarray], res: int, spp: int) -> li
     from diffav.render.camera import orbit_camera
 
     film = AvatarFilm(avatar, res, spp)
-    yaw0 = _yaw(avatar.pose[0])
+    yaw0 = facing_yaw(avatar.pose[0])
     cam = orbit_camera(yaw0 + math.radians(25.0), res, res, film.rig, "film")
     frames = []
     for i, v in enumerate(vertex_list):

@@ -51,11 +51,12 @@ def novel_views(avatar, res: int, spp: int, film=None) -> list[tuple[str, np.nda
     turntable's) or a new one."""
     from dataclasses import replace
 
-    from diffav.photo.animate import AvatarFilm, _yaw
+    from diffav.body.posing import facing_yaw
+    from diffav.photo.animate import AvatarFilm
     from diffav.render.camera import orbit_camera
 
     film = film or AvatarFilm(avatar, res, spp)
-    yaw0 = _yaw(avatar.pose[0])
+    yaw0 = facing_yaw(avatar.pose[0])
     rig = replace(film.rig, elevation=0.1)
     return [(f"yaw {dy:g}", film.frame(orbit_camera(yaw0 + math.radians(dy), res, res, rig, f"novel_{dy:g}"), seed=i))
             for i, dy in enumerate(NOVEL_YAWS)]
