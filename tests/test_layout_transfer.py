@@ -196,6 +196,28 @@ def test_texels_off_the_other_mesh_are_reported_not_filled(avatar, xatlas_obj, t
     assert np.array_equal(again.segmentation, own.segmentation)
 
 
+def test_texture_coordinates_outside_the_map_are_reported(avatar, xatlas_obj, tmp_path):
+    """A layout half outside [0, 1] (its u shifted by 0.5): on export, its faces there get no
+    texel and are counted; on import, the avatar texels that land there keep their own texture."""
+    from diffav.avatar.export import obj_text
+    from diffav.edit.folder import read_avatar
+    from diffav.edit.layout import export_layout, import_texture, read_layout_mesh
+    from diffav.io.images import write_png
+
+    src = read_layout_mesh(xatlas_obj)
+    shifted = tmp_path / "shifted.obj"
+    shifted.write_bytes(obj_text(src.vertices, src.uv + (0.5, 0.0), src.faces, src.uv_faces, "none.mtl", "shifted"))
+    ex = export_layout(avatar, shifted, size=128, min_coverage=0.0)
+    faces = ex.report["target_faces"]
+    assert faces["uv_outside_unit_square"] > 0.2 * faces["total"] and faces["without_texels"] >= faces["uv_outside_unit_square"]
+    write_png(tmp_path / "grey.png", np.full((64, 64, 3), 204, np.uint8))
+    res = import_texture(tmp_path / "grey.png", shifted, avatar, min_coverage=0.2)
+    t = res.report["texels"]
+    kept = res.layout & ~res.imported
+    assert t["too_far"] == 0 and t["kept"] == t["outside_source_map"] == kept.sum() > 0.2 * t["layout"]
+    assert np.array_equal(res.maps.export_texture[kept], read_avatar(avatar).export_texture[kept])
+
+
 def _incomplete(avatar, tmp_path):
     folder = tmp_path / "incomplete"
     shutil.copytree(avatar, folder)

@@ -198,18 +198,31 @@ class Correspondence:
 
     Attributes:
         mask: (H, W) bool texels covered by A's UV faces.
+        face: (N,) int64 A's face under each texel.
         uv: (N, 2) float64 B's texture coordinates at each texel's closest point on B's mesh.
         distance: (N,) float64 distance from the texel's point on A's mesh to B's mesh, metres.
     """
 
     mask: np.ndarray
+    face: np.ndarray
     uv: np.ndarray
     distance: np.ndarray
 
+    @property
+    def in_map(self) -> np.ndarray:
+        """(N,) bool texels whose point in B's layout lies in B's map (u, v in [0, 1]): outside
+        it a lookup would read B's border texels, not B's texture there."""
+        return ((self.uv >= 0.0) & (self.uv <= 1.0)).all(1)
+
+    def ok(self, max_distance: float) -> np.ndarray:
+        """(N,) bool texels that take B's values: within ``max_distance`` metres of B's mesh, at
+        a point inside B's map."""
+        return (self.distance <= max_distance) & self.in_map
+
     def near(self, max_distance: float) -> np.ndarray:
-        """(H, W) bool texels of A's layout within ``max_distance`` metres of B's mesh."""
+        """(H, W) bool: :meth:`ok` as a map (False off A's layout)."""
         out = np.zeros(self.mask.shape, bool)
-        out[self.mask] = self.distance <= max_distance
+        out[self.mask] = self.ok(max_distance)
         return out
 
 
@@ -227,7 +240,7 @@ def correspond(a: LayoutMesh, b: LayoutMesh, resolution: int, query=None) -> Cor
     q = query or MeshQuery(b.vertices, b.faces)
     hit = q.query(points, normals, min_dot=MIN_NORMAL_DOT)
     uv = surface_uv(hit.face, hit.barycentric, b.uv, b.uv_faces)
-    return Correspondence(np.asarray(raster.mask).copy(), uv, hit.distance)
+    return Correspondence(np.asarray(raster.mask).copy(), np.asarray(raster.face_index)[raster.mask], uv, hit.distance)
 
 
 def sample_texels(corr: Correspondence, texture: np.ndarray | None = None, labels: np.ndarray | None = None):
@@ -400,7 +413,7 @@ def export_layout(avatar_dir: str | Path, target: str | Path, size: int = 1024, 
     surf = avatar_surface(maps, pose)
     corr = correspond(tgt, surf, size)
     _check_on_body(corr, str(target), surf.path, max_distance, min_coverage)
-    near = corr.distance <= max_distance
+    near = corr.ok(max_distance)
     tex_n, lab_n = sample_texels(corr, with_gutter(maps.export_texture, surf), with_gutter(maps.segmentation, surf))
     tex = np.zeros((size, size, 3), np.float32)
     seg = np.zeros((size, size), np.uint8)
@@ -423,6 +436,11 @@ def export_layout(avatar_dir: str | Path, target: str | Path, size: int = 1024, 
                    "off_layout": int(size * size - n_layout), "gutter_filled": gutter},
         "covered_fraction": round(float(near.mean()), 6),
         "distance_mm": distance_stats(corr.distance),
+        # A face whose UVs lie outside [0, 1], or that holds no texel centre at this size, gets
+        # nothing: counted, not dropped silently.
+        "target_faces": {"total": len(tgt.faces), "with_texels": int(np.unique(corr.face).size),
+                         "without_texels": int(len(tgt.faces) - np.unique(corr.face).size),
+                         "uv_outside_unit_square": int((~((tgt.uv[tgt.uv_faces] >= 0) & (tgt.uv[tgt.uv_faces] <= 1)).all((1, 2))).sum())},
         "not_baked": "layout texels farther than max_distance_mm from the avatar are black in texture.png, label 0 "
                      "in segmentation.png and 128 in coverage.png (255 baked, 0 off the layout); off-layout texels "
                      f"within {g} of a baked one hold its values (a gutter for bilinear lookups)",
@@ -476,7 +494,7 @@ def _imported_map(own: np.ndarray, corr: Correspondence, texture: np.ndarray, ma
     from diffav.uv import dilate_map
 
     new, _ = sample_texels(corr, texture)
-    near = corr.distance <= max_distance
+    near = corr.ok(max_distance)
     out = np.array(own, np.float32)
     full = corr.near(max_distance)
     out[full] = new[near]
@@ -518,17 +536,19 @@ def import_texture(texture: str | Path, source: str | Path, avatar_dir: str | Pa
     # What the completion saw is now the imported texture, so an edit completes from it.
     ptex = np.where((maps.visibility & imported_r)[..., None], small, maps.partial_texture).astype(np.float32)
     new = maps.replaced(texture=small, export_texture=big, partial_texture=ptex)
-    near = corr_t.distance <= max_distance
+    near = corr_t.ok(max_distance)
     report = {
         "format": "diffav-texture-import-1",
         "texture": str(texture), "source": str(source), "avatar": str(avatar_dir), "surface": surf.path, "pose": pose,
         "texture_size": int(tex.shape[0]), "avatar_texture_size": t, "uv_res": maps.uv_res,
         "max_distance_mm": round(max_distance * 1000, 3),
         "texels": {"layout": int(corr_t.mask.sum()), "imported": int(near.sum()), "kept": int((~near).sum()),
+                   "too_far": int((corr_t.distance > max_distance).sum()), "outside_source_map": int((~corr_t.in_map).sum()),
                    "layout_uv_res": int(corr_r.mask.sum()), "imported_uv_res": int(imported_r.sum())},
         "covered_fraction": round(float(near.mean()), 6),
         "distance_mm": distance_stats(corr_t.distance),
-        "kept_texels": "layout texels farther than max_distance_mm from the source mesh keep the avatar's own texture "
+        "kept_texels": "layout texels farther than max_distance_mm from the source mesh, or whose closest point's texture "
+                       "coordinates lie outside [0, 1] in the source layout, keep the avatar's own texture "
                        "(128 in coverage.png; 255 imported, 0 off the layout); the segmentation and displacement are the avatar's",
     }
     return TextureImport(new, corr_t.mask, imported, report)
