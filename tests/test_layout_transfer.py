@@ -102,12 +102,7 @@ def test_imported_texture_renders_as_its_own_mesh_does(avatar, xatlas_obj, tmp_p
     from diffav.avatar.rerender import lit_scene, render_view
     from diffav.core.colour import delta_e_ciede2000, srgb_to_lab
     from diffav.core.mesh import body_render_mesh
-    from diffav.edit.folder import read_avatar
-    from diffav.edit.layout import (
-        import_texture,
-        read_layout_mesh,
-        write_imported_avatar,
-    )
+    from diffav.edit.layout import import_texture, read_layout_mesh
     from diffav.edit.writer import build_avatar
     from diffav.io.images import srgb_to_linear, to_uint8, write_png
     from diffav.registration.bake import texel_surface
@@ -129,8 +124,8 @@ def test_imported_texture_renders_as_its_own_mesh_does(avatar, xatlas_obj, tmp_p
     texel_de = delta_e_ciede2000(srgb_to_lab(torch.from_numpy(res.maps.export_texture[own_raster.mask].astype(np.float64))),
                                  srgb_to_lab(torch.from_numpy(_pattern(own_pts).astype(np.float64))))
     assert float(texel_de.median()) < 0.5
-    write_imported_avatar(tmp_path / "imported", res, body)
-    av = build_avatar(body, read_avatar(tmp_path / "imported"))
+    # The avatar as its folder would hold it (test_texels_off_the_other_mesh... writes one).
+    av = build_avatar(body, res.maps)
     mine, _ = avatar_render_mesh(av, "imported")
     theirs, _ = body_render_mesh(src.vertices, src.faces, src.uv, src.uv_faces,
                                  texture=srgb_to_linear(to_uint8(tex).astype(np.float32) / 255), name="xatlas")
