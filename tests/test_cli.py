@@ -350,3 +350,57 @@ def test_train_preset_fields_are_options(capsys, tmp_path, monkeypatch):
     assert "--set is deprecated" in capsys.readouterr().err
     assert main(["train", "segmentation", "--data", d, "--out", o, "--set", "bogus=1"]) == 2
     assert capsys.readouterr().err.strip().splitlines()[-1] == "diffav: error: unknown training setting(s): bogus"
+
+
+def test_top_help_lists_every_command_with_its_summary(capsys, monkeypatch):
+    """``diffav --help`` lists every command, those dispatched to modules of their own too, each
+    with its one-line summary (wide columns: rich would wrap the lines otherwise)."""
+    from diffav.cli.main import COMMANDS, MODULES, NESTED, SUMMARIES, _summary
+
+    monkeypatch.setenv("COLUMNS", "400")
+    assert set(SUMMARIES) == set(MODULES) | set(NESTED)  # a new command needs its line
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    usage = out.splitlines()[0]
+    for name in [*COMMANDS, *MODULES, *NESTED]:
+        summary = SUMMARIES.get(name) or _summary(COMMANDS[name][1].__doc__)
+        assert name in usage and f"{name}" in out and summary in out, name
+
+
+def test_completion_is_a_choice_and_its_spellings_still_parse(capsys, tmp_path):
+    """``diffav avatar --help`` lists --completion's methods (from where they are declared), its
+    help without Sphinx markup; a method outside them is refused when parsing (exit 2); mean-part and
+    mean_part both still parse (the error is then about the missing photo, one line)."""
+    from diffav.cli.avatar_cmd import COMPLETION_CHOICES
+    from diffav.completion.methods import BASELINE_COMPLETIONS
+    from diffav.photo.pipeline import LEARNT_COMPLETIONS
+
+    assert set(COMPLETION_CHOICES) >= {*LEARNT_COMPLETIONS, "mean-part", "mean_part", "telea", "mirror", "prior"}
+    assert main(["avatar", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "{" + ",".join(COMPLETION_CHOICES) + "}" in out
+    block = out[out.index("--completion {"):]
+    block = block[:block.index("--", len("--completion {"))]  # up to the next option
+    assert "mean-part (each body part's" in " ".join(block.replace("│", " ").split()) and ":mod:" not in block
+    assert main(["avatar", str(tmp_path / "p.png"), "--out", str(tmp_path / "o"), "--completion", "bogus"]) == 2
+    assert "bogus" in capsys.readouterr().err
+    for spelling in ("mean-part", "mean_part", BASELINE_COMPLETIONS[0]):
+        rc, _, err = _run(capsys, ["avatar", str(tmp_path / "p.png"), "--out", str(tmp_path / "o"), "--completion", spelling])
+        _assert_clean_error(rc, err, "p.png")
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("argv, needles", [
+    (["render", "--rig", "nope"], ["invalid choice 'nope'", "--rig", "orbit", "diffav render --help"]),
+    (["render", "--res", "abc"], ["--res", "'abc'"]),
+    (["render", "--no-such-option"], ["--no-such-option"]),
+    (["bogus"], ["bogus", "diffav --help"]),
+    (["avatar", "p.png", "--completion", "magic"], ["magic", "mean-part", "prior", "diffav avatar --help"]),
+    (["synth", "scans", "--n", "x"], ["--n", "'x'"]),
+])
+def test_an_option_tyro_cannot_parse_is_one_line(capsys, argv, needles):
+    """tyro's boxed parse errors come out as one line, ``diffav: error: ...``, like every other
+    bad input: the message, and where the help is."""
+    rc, out, err = _run(capsys, argv)
+    _assert_clean_error(rc, err, *needles)
+    assert "╭" not in err and "│" not in err and not out

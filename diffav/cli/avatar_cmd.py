@@ -11,11 +11,30 @@ from __future__ import annotations
 
 import sys
 from dataclasses import dataclass, fields
-from typing import Annotated
+from typing import Annotated, Literal
 
 import tyro
 
-from diffav.photo.pipeline import PhotoAvatarConfig
+from diffav.completion.methods import BASELINE_COMPLETIONS
+from diffav.photo.pipeline import LEARNT_COMPLETIONS, PhotoAvatarConfig
+
+# --completion's choices, from where the methods are declared: the networks' (photo.pipeline)
+# and the baselines' (completion.methods), spelt with dashes; the underscore spelling the job
+# has always accepted too (mean_part), last.
+COMPLETION_CHOICES: tuple[str, ...] = (
+    *LEARNT_COMPLETIONS,
+    *(c.replace("_", "-") for c in BASELINE_COMPLETIONS),
+    *(c for c in BASELINE_COMPLETIONS if "_" in c),
+)
+_COMPLETION_HELP = (
+    "how the texture and segmentation are completed: guided (the default: the networks' labels with the "
+    "long-sleeve and hair rules, the photo brought per garment to the networks' brightness, and the structural "
+    "prior's colours), model (the networks as they are), learned (the structural prior corrected by the "
+    "texture_residual network; off by default), or a baseline through the very same job: mirror (the body's 3D "
+    "reflections), telea (inpainting in UV), mean-part (each body part's mean colour, majority label) or prior "
+    "(the structural prior on the networks' segmentation). The displacement network always predicts the "
+    "clothing from the segmentation chosen."
+)
 
 
 @dataclass
@@ -27,6 +46,8 @@ class AvatarCommand(PhotoAvatarConfig):
         help="the photo (JPEG or PNG, RGBA too); several: each into OUT/<its stem>, in one process, "
              "skipping those finished already.")] = ()
     photo: Annotated[str, tyro.conf.Suppress] = ""  # the job's own, set from ``photos`` (job_config)
+    # The job's field as a choice, so the help lists the methods (the job checks any string).
+    completion: Annotated[Literal[COMPLETION_CHOICES], tyro.conf.arg(help=_COMPLETION_HELP)] = "guided"  # type: ignore[valid-type]
     jobs: Annotated[int, tyro.conf.arg(help="several photos: how many run at once, each in its own process (2 on 2 cores: "
                                             "about 1.5x the photos per hour of a process per photo; memory: about 1 GB each).")] = 1
 

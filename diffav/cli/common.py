@@ -27,15 +27,50 @@ def one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or exc.__class__.__name__
 
 
+def tyro_error_line(text: str, prog: str) -> str:
+    """tyro's boxed parse error (an invalid choice, an unknown option, a bad value) as one line:
+    the box's message without its frame and title, then where the help is (tyro's own pointer,
+    else ``prog --help``)."""
+    import re
+
+    frame = "╭╮╰╯│─"
+    lines = [line.strip().strip(frame).strip() for line in text.splitlines()]
+    if any(ch in text for ch in "╭│"):
+        lines = lines[1:]  # the title ("Invalid choice"), which the message says again
+    body, rest = [], []
+    for i, line in enumerate(lines):
+        if line and not line.strip("─ "):  # the separator before the option's help and the pointer
+            rest = lines[i + 1:]
+            break
+        body.append(line)
+    pointer = next((m.group(1) for m in map(re.compile(r"For full helptext, (?:run|see) (.+)").search, rest) if m), f"{prog} --help")
+    message = " ".join(" ".join(body).split()) or " ".join(text.split())
+    return f"{message} (see {pointer.strip()})"
+
+
 def parse(config_type: Any, argv: list[str], prog: str, **tyro_kwargs):
-    """The parsed config, or the exit code when tyro exits (``--help``, bad options)."""
+    """The parsed config, or the exit code when tyro exits (``--help``, bad options). A bad
+    option is one line on stderr, ``diffav: error: ...``, as every other bad input."""
+    import contextlib
+    import io
+
     import tyro
 
+    err = io.StringIO()
     try:
-        return tyro.cli(config_type, args=argv, prog=prog, **tyro_kwargs)
+        with contextlib.redirect_stderr(err):
+            cfg = tyro.cli(config_type, args=argv, prog=prog, **tyro_kwargs)
     except SystemExit as exc:
         code = exc.code
-        return code if isinstance(code, int) else (0 if code is None else 2)
+        code = code if isinstance(code, int) else (0 if code is None else 2)
+        text = err.getvalue()
+        if code == 2 and text.strip():
+            print(f"diffav: error: {tyro_error_line(text, prog)}", file=sys.stderr)
+        elif text:
+            sys.stderr.write(text)
+        return code
+    sys.stderr.write(err.getvalue())  # warnings while parsing, as they came
+    return cfg
 
 
 def run_guarded(command: Callable[[Any], int], cfg: Any, resume_hint: str) -> int:

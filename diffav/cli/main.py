@@ -112,16 +112,25 @@ MODULES = {
     "export": "diffav.cli.layout_cmd",
     "import-texture": "diffav.cli.import_texture_cmd",
 }
+# The one line ``diffav --help`` shows for each command that lives in a module of its own (the
+# module is imported only when its command runs, so the listing cannot read its config's
+# docstring without the imports; tests/test_cli.py checks every command has its line).
+SUMMARIES = {
+    "avatar": "A photo of a person -> a textured, animatable avatar (GLB, OBJ, re-render check, animations).",
+    "register": "A scan (a mesh file) -> a registered subject folder that 'diffav dataset build' reads.",
+    "edit": "An avatar with a new garment texture, another avatar's garment, or new sleeve and trouser lengths.",
+    "view": "An avatar's rigged GLB in one self-contained HTML page.",
+    "export": "An avatar's texture and segmentation baked into another mesh's UV layout.",
+    "import-texture": "A texture in another mesh's UV layout onto an avatar (a new avatar folder).",
+    "complete": "Partial UV maps -> completed texture, segmentation and displacement (the networks).",
+    "synth": "'synth scans': synthetic clothed subjects with exact ground truth.",
+    "dataset": "'dataset build': training views and partial UV maps of subjects.",
+    "train": "Train a completion network (a stage, or a preset by name).",
+    "eval": "'eval completion': the networks against the baselines on held-out subjects.",
+}
 DESCRIPTION = (
     "diffav: 360-degree textured avatars in a body model's UV space, rendered with Mitsuba 3. "
-    "More commands: 'diffav synth scans --help' (synthetic clothed subjects with exact ground "
-    "truth), 'diffav dataset build --help' (training views and partial UV maps), 'diffav train "
-    "--help' (the completion networks), 'diffav complete --help' (partial maps -> completed maps), "
-    "'diffav eval completion --help' (networks vs baselines on held-out subjects), 'diffav register "
-    "--help' (a scan -> registered subject folder), 'diffav avatar --help' (a real photo -> avatar), "
-    "'diffav edit --help' (an avatar with a new garment texture, another avatar's garment, or new sleeve and trouser lengths), "
-    "'diffav view --help' (an avatar's rigged GLB in one HTML page), 'diffav export --help' (an avatar's maps in "
-    "another mesh's UV layout) and 'diffav import-texture --help' (a texture from another layout onto an avatar)."
+    "'diffav COMMAND --help' explains a command and its options."
 )
 
 
@@ -140,6 +149,23 @@ def _nested(argv: list[str]) -> int:
     return importlib.import_module(choices[rest[0]]).main(rest[1:])
 
 
+def _listed(name: str) -> type:
+    """An empty config that only lists ``name`` in ``diffav --help``: :func:`main` hands a
+    command of :data:`MODULES` or :data:`NESTED` its own argv before tyro parses anything."""
+    import dataclasses
+
+    return dataclasses.make_dataclass(f"Listed_{name.replace('-', '_')}", [])
+
+
+def _run_module(argv: list[str]) -> int:
+    """Run a command of :data:`NESTED` or :data:`MODULES` (``argv[0]``) on the rest of ``argv``."""
+    import importlib
+
+    if argv[0] in NESTED:
+        return _nested(argv)
+    return importlib.import_module(MODULES[argv[0]]).main(argv[1:])
+
+
 def _summary(doc: str | None) -> str:
     """A config's docstring up to its first blank line: the options list their own fields, so
     the "Attributes:" block would only say it all twice."""
@@ -150,18 +176,21 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``diffav`` command. Errors the user can fix print one line, exit 2."""
     setup_logging()
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] in NESTED:
-        return _nested(argv)
-    if argv and argv[0] in MODULES:
-        import importlib
-
-        return importlib.import_module(MODULES[argv[0]]).main(argv[1:])
+    if argv and (argv[0] in NESTED or argv[0] in MODULES):
+        return _run_module(argv)
     if argv and argv[0] == "render":
         argv = ["render", *_mesh_option_to_positional(argv[1:])]
+    # Every command in one union, so 'diffav --help' lists them all with their summaries; only
+    # COMMANDS' are parsed here, the others' entries are never reached (dispatched above).
+    listed = {name: _listed(name) for name in SUMMARIES}
     subcommands = [Annotated[cls, tyro.conf.subcommand(name, description=_summary(cls.__doc__))] for name, (_, cls) in COMMANDS.items()]
+    subcommands += [Annotated[cls, tyro.conf.subcommand(name, description=SUMMARIES[name])] for name, cls in listed.items()]
     cfg = parse(Union[tuple(subcommands)], argv, "diffav", description=DESCRIPTION)  # noqa: UP007 -- built at run time
     if isinstance(cfg, int):
         return cfg
+    for name, cls in listed.items():
+        if type(cfg) is cls:  # not reached from a command line (see above); its own usage if it were
+            return _run_module([name])
     fn = next(f for f, cls in COMMANDS.values() if type(cfg) is cls)
     hint = "rerun to start again" if fn is _demo else "finished views are kept, rerun the same command to resume"
     return run_guarded(fn, cfg, hint)

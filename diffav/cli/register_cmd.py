@@ -1,7 +1,7 @@
 """``diffav register SCAN --out DIR``: register a scan to the body model (issue 5).
 
-The lead wires it into ``diffav.cli.main`` (``"register"``); :func:`main` runs it on its own
-for tests and scripts.
+``diffav.cli.main`` runs :func:`main` for the ``register`` command (its MODULES table); it also
+runs on its own as ``python -m diffav.cli.register_cmd``.
 """
 
 from __future__ import annotations

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from diffav.completion.context import UVContext
+from diffav.completion.methods import BASELINE_COMPLETIONS
 from diffav.completion.prior import NO_EVIDENCE_GREY, structural_prior
 from diffav.errors import InputError
 
@@ -226,8 +227,9 @@ def part_majority_labels(labels, visible, ctx: UVContext) -> np.ndarray:
 # ------------------------------------------------------------------------------ by name
 
 # The non-learnt completions :func:`complete_with` knows, by the names the eval and the command
-# line use ("mean-part" is accepted for "mean_part").
-COMPLETIONS: tuple[str, ...] = ("telea", "mirror", "mean_part", "prior")
+# line use ("mean-part" is accepted for "mean_part"); declared in a light module the command
+# line reads for its choices.
+COMPLETIONS: tuple[str, ...] = BASELINE_COMPLETIONS
 
 
 def completion_name(name: str) -> str:
