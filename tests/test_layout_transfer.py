@@ -312,3 +312,23 @@ def test_obj_reader_reads_polygons_and_relative_indices(tmp_path):
     m = read_layout_mesh(p)
     assert m.faces.tolist() == [[0, 1, 2], [0, 2, 3]] and m.uv_faces.tolist() == m.faces.tolist()
     assert m.uv.shape == (4, 2)
+
+
+def test_other_formats_through_trimesh(tmp_path):
+    """A GLB with texture coordinates reads (one uv per vertex); one without is refused, naming the file."""
+    import trimesh
+    from PIL import Image
+
+    from diffav.edit.layout import read_layout_mesh
+    from diffav.errors import InputError
+
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float64)
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float64) * 0.5 + 0.25
+    vis = trimesh.visual.TextureVisuals(uv=uv, image=Image.new("RGB", (4, 4)))
+    trimesh.Trimesh(v, f, visual=vis, process=False).export(tmp_path / "quad.glb")
+    m = read_layout_mesh(tmp_path / "quad.glb")
+    assert m.faces.shape == (2, 3) and np.allclose(np.sort(m.uv, 0), np.sort(uv, 0), atol=1e-6)
+    trimesh.Trimesh(v, f, process=False).export(tmp_path / "bare.glb")
+    with pytest.raises(InputError, match="bare.glb: has no texture coordinates"):
+        read_layout_mesh(tmp_path / "bare.glb")
