@@ -237,7 +237,7 @@ def test_ground_truth_maps_reproduce_the_photo(body, backend):
     from diffav.avatar.rerender import rerender_check
     from diffav.demo import DemoSettings, render_photo, synthetic_subject
 
-    cfg = DemoSettings(res=128, spp=4, gt_uv_res=128, scan_texture_res=256)
+    cfg = DemoSettings(seed=0, index=0, res=128, spp=4, gt_uv_res=128, scan_texture_res=256)  # the subject its bounds were set on
     subj, scan = synthetic_subject(body, cfg)
     photo = render_photo(scan, cfg)
     r = 128
