@@ -21,9 +21,13 @@ photo runs the whole job at its defaults, and the first ``--refine-subjects`` al
 ``--refine`` (the refinement costs about 2 minutes a photo on 2 cores), in two blocks:
 
 - **as a user**: the photo alone, as ``diffav avatar photo.png`` runs it: MediaPipe mask and
-  keypoints, the shipped garment parser, the default focal length (50 mm equivalent);
+  keypoints, the shipped garment parser, the default focal length (42 mm equivalent; 50 before issue 23);
 - **oracle**: the exact mask, the keypoints projected from the true body and the true focal
   length given (``--mask --keypoints --focal-px``), labels still from the parser.
+
+``--geometry`` runs only the fit, as a user (``--variants``: the focal length and fit terms before
+and after issue 23), and scores the fitted body against the true scan without any texture:
+silhouette IoU from each turned yaw, fitted / true hip depth, standing height error, PA-MPJPE.
 
 The in-view re-render PSNR is measured in the photo's own view, inside the mask the job used:
 it is the quantity ``--refine`` optimises, not a measure of the unseen sides. Those are checked
@@ -146,13 +150,16 @@ def run_one(body, sp, files: dict, block: str, refine: bool, work: Path) -> dict
 # whether the fit estimates the focal length from there (fit_body(estimate_focal=...)), FitConfig
 # fields that differ from its defaults).
 _LOGNORMAL = {"focal_prior": ((42.0, 0.3, 1.0),)}
+_OLD = {"height_prior": None, "interior_weight": 0.0}  # the fit's terms before issue 23
 GEOMETRY_VARIANTS = {
-    "default50": ("the code before issue 23: 50 mm, no height prior", 50.0, False, {"height_prior": None}),
-    "fixed36": ("36 mm, no height prior", 36.0, False, {"height_prior": None}),
-    "fixed42": ("42 mm, no height prior", 42.0, False, {"height_prior": None}),
-    "prior42": ("focal estimated from 42 mm (log-normal prior, log std 0.3), no height prior", 42.0, True, {"height_prior": None, **_LOGNORMAL}),
-    "fixed42h": ("42 mm and the height prior (the defaults)", 42.0, False, {}),
-    "prior42h": ("focal estimated from 42 mm (log-normal prior, log std 0.3) and the height prior", 42.0, True, _LOGNORMAL),
+    "default50": ("the code before issue 23: 50 mm, no height prior, no interior term", 50.0, False, _OLD),
+    "fixed36": ("36 mm, no height prior, no interior term", 36.0, False, _OLD),
+    "fixed42": ("42 mm, no height prior, no interior term", 42.0, False, _OLD),
+    "prior42": ("focal estimated from 42 mm (log-normal prior, log std 0.3), no height prior, no interior term", 42.0, True,
+                {**_OLD, **_LOGNORMAL}),
+    "fixed42h": ("42 mm and the height prior, no interior term", 42.0, False, {"interior_weight": 0.0}),
+    "new": ("the defaults now: 42 mm, the height prior, the interior term", 42.0, False, {}),
+    "world": ("the defaults and MediaPipe's world landmarks (world_weight 1)", 42.0, False, {"world_weight": 1.0}),
 }
 
 
@@ -237,7 +244,8 @@ def geometry_one(body, sp, files: dict, variant: str, work: Path, evidence_cache
     fcfg = FitConfig(keypoint_iters=cfg.keypoint_iters, silhouette_iters=cfg.silhouette_iters, silhouette_res=cfg.silhouette_res,
                      **overrides)
     t0 = time.perf_counter()
-    fit = fit_body(body, ev.keypoints, K, ph.width, ph.height, ev.mask, ev.cut_off, fcfg, estimate_focal=estimate)
+    fit = fit_body(body, ev.keypoints, K, ph.width, ph.height, ev.mask, ev.cut_off, fcfg, estimate_focal=estimate,
+                   world_landmarks=ev.world_landmarks, world_visibility=ev.world_visibility)  # used where world_weight > 0
     wall = time.perf_counter() - t0
     # focal lengths in the photo file's pixels (the truth's camera's)
     rec = {"fit_s": wall, "fit_iou_job_mask": fit.metrics["silhouette_iou"]["silhouette"],
@@ -294,7 +302,7 @@ def geometry(args) -> None:
         row(f"[{v}] fitted / true hip depth", cfg, stat([r["depth_ratio"] for r in rs]), "1 ± 0.04",
             "yes" if all(abs(r["depth_ratio"] - 1) <= 0.04 for r in rs) else "no")
         row(f"[{v}] focal length used / true", cfg, stat([r["focal_ratio"] for r in rs]))
-        row(f"[{v}] standing height error, fitted vs true (signed; |mean|)", cfg,
+        row(f"[{v}] standing height error, fitted vs true (signed; mean of its size)", cfg,
             f"{stat([r['height_error_pct'] for r in rs], '{:+.1f}')} %; {np.mean([abs(r['height_error_pct']) for r in rs]):.1f} %", "≤ 3 %",
             "yes" if all(abs(r["height_error_pct"]) <= 3 for r in rs) else "no")
         row(f"[{v}] PA-MPJPE of the 23 body keypoints", cfg, stat([r["pa_mpjpe_mm"] for r in rs], "{:.1f}") + " mm")

@@ -184,3 +184,58 @@ def test_wrists_in_front_of_the_thighs_stay_inside_the_torso(body, backend):
     inside = [bool(grown[round(fpx[k, 1]), round(fpx[k, 0])]) if (fpx[k] >= 0).all() and (fpx[k] < res - 0.5).all() else False
               for k in wrists]
     assert all(inside), (fpx[wrists], px[wrists])
+
+
+def test_world_landmarks_say_which_arm_is_forward(body):
+    """Seen from the front, the left arm swung forward and the right one back: the keypoint fit
+    with MediaPipe-style world landmarks (the true joints in the camera's axes, hip-centred,
+    2 cm noise; 3 px noise on the 2D keypoints) puts the left wrist nearer the camera than its
+    shoulder and the right one farther, each wrist's depth within 5 cm of the truth's. Without
+    the term these 2D keypoints tell the order too here (perspective, 2.9 m away), less
+    steadily: wrist-depth errors 0.01 / 0.03 m at these iterations, 0.08 / 0.08 m at the
+    default 60 + 200 (with the term 0.01 / 0.02 and 0.00 / 0.02 m); not asserted."""
+    import torch
+
+    from diffav.photo.detect import MEDIAPIPE_TO_KEYPOINTS
+    from diffav.photo.fit import FitConfig, fit_body
+    from diffav.photo.prior import BALL, HINGE, FitState, PhotoSpace
+    from diffav.render.camera import RigConfig, orbit_camera
+
+    space = PhotoSpace(body)
+    names = body.joint_names
+    ball, hinge = [n for n, *_ in BALL], [n for n, *_ in HINGE]
+    st = FitState.initial(body.shape_dim, 0.0, dtype=body.dtype)
+    st.ball[ball.index("upperarm.L")] = torch.tensor([-0.7, 0.0, -0.5])  # -x: forward
+    st.ball[ball.index("upperarm.R")] = torch.tensor([0.7, 0.0, 0.5])
+    st.hinge[hinge.index("elbow.L")] = st.hinge[hinge.index("elbow.R")] = 0.05
+    with torch.no_grad():
+        out = body(pose=space.pose(st), shape=space.shape(st))
+    v, j = out.vertices[0].numpy().astype(np.float64), out.joints[0].numpy().astype(np.float64)
+    res = 128
+    lo, hi = v.min(0), v.max(0)
+    rig = RigConfig(target=tuple(((lo + hi) / 2).tolist()), subject_height=float(hi[1] - lo[1]), fov_x_deg=40.0, margin=0.2,
+                    elevation=0.1)
+    cam = orbit_camera(0.0, res, res, rig, "photo")
+    px, _ = cam.project(j)
+    kp = np.concatenate([px + np.random.default_rng(5).normal(0, 3.0, px.shape), np.ones((len(px), 1))], 1).astype(np.float32)
+    jc = j @ cam.R.T + cam.t
+    hips = jc[[names.index("left_hip"), names.index("right_hip")]].mean(0)
+    world, vis = np.zeros((33, 3)), np.zeros(33)
+    noise = np.random.default_rng(0).normal(0, 0.02, (len(names), 3))
+    for k, m in enumerate(MEDIAPIPE_TO_KEYPOINTS):
+        if m >= 0:
+            world[m], vis[m] = jc[k] - hips + noise[k], 0.9
+
+    def wrist_depths(joints, R, t):  # wrist minus shoulder, camera z (negative: nearer the camera)
+        c = joints.astype(np.float64) @ R.T + t
+        return np.array([c[names.index(f"{s}_wrist"), 2] - c[names.index(f"{s}_shoulder"), 2] for s in ("left", "right")])
+
+    truth = wrist_depths(j, cam.R, cam.t)
+    assert truth[0] < -0.3 and truth[1] > 0.1
+    cfg = FitConfig(camera_iters=40, keypoint_iters=150, silhouette_iters=0)
+    fits = {w: fit_body(body, kp, cam.K.copy(), res, res, None, [], FitConfig(**{**cfg.__dict__, "world_weight": w}), world_landmarks=world,
+                        world_visibility=vis) for w in (1.0,)}
+    depth = {w: wrist_depths(f.joints, f.camera.R, f.camera.t) for w, f in fits.items()}
+    assert depth[1.0][0] < 0 < depth[1.0][1], depth
+    err = {w: np.abs(d - truth) for w, d in depth.items()}
+    assert err[1.0].max() < 0.05, err

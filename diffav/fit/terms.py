@@ -202,3 +202,22 @@ class MaskInterior:
         d = torch.nn.functional.grid_sample(self.distance.to(px.dtype), g[None, None], mode="bilinear", padding_mode="border",
                                             align_corners=False)
         return d[0, 0, 0]
+
+
+def direction_energy(points: torch.Tensor, target: torch.Tensor, pairs: torch.Tensor, weight: torch.Tensor, sigma2: float) -> torch.Tensor:
+    """Scale-free agreement of segment directions between two sets of the same 3D points, in
+    frames with the same axes (e.g. the fitted joints in the camera's frame and a detector's
+    metric 3D landmarks): ``sum_p w_p gmof(|u_p - v_p|^2, sigma2, 1) / sum_p w_p`` over the
+    segments ``pairs``, u and v their unit directions. Neither the scale nor the position of
+    either set counts; each segment's cost is about ``|u - v|^2 / sigma2`` when small and
+    saturates at 1 (a wrong landmark costs at most that).
+
+    Args:
+        points, target: (N, 3). pairs: (P, 2) int64 indices (from, to). weight: (P,) >= 0.
+        sigma2: the squared robust scale of the unit-vector difference (0.09: about 17 degrees).
+    """
+    a = points[pairs[:, 1]] - points[pairs[:, 0]]
+    b = target[pairs[:, 1]] - target[pairs[:, 0]]
+    u = a / a.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    v = b / b.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    return (weight * gmof((u - v).pow(2).sum(-1), sigma2, 1.0)).sum() / weight.sum().clamp_min(1e-6)

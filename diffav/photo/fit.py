@@ -36,6 +36,7 @@ from diffav.fit.terms import (
     ContourTerm,
     MaskInterior,
     SilhouetteTerm,
+    direction_energy,
     keypoint_energy,
     silhouette_view,
 )
@@ -108,6 +109,11 @@ class FitConfig:
             as :data:`~diffav.photo.prior.FOCAL_PRIOR`.
         height_prior: (mean, std) of the body's standing height, metres, a Gaussian on
             :class:`~diffav.fit.skinning.StandingHeight` beside the phenotype prior; None: none.
+        world_weight: weight of MediaPipe's 3D world landmarks (``fit_body(world_landmarks=...)``):
+            the directions of the limbs, the shoulders, the hips and the spine in the camera's
+            frame against theirs (:func:`~diffav.fit.terms.direction_energy`, scale-free), in
+            the keypoint term's units per segment; 0: off. world_sigma: its robust scale (unit
+            vector difference).
         interior_weight: weight of the joints' distance outside the person mask
             (:class:`~diffav.fit.terms.MaskInterior`), each joint by one minus its keypoint's
             confidence, in the keypoint term's units (0: off); in the body and silhouette stages.
@@ -133,6 +139,8 @@ class FitConfig:
     focal_prior: tuple = FOCAL_PRIOR
     height_prior: tuple[float, float] | None = HEIGHT_PRIOR
     interior_weight: float = 1.0
+    world_weight: float = 0.0
+    world_sigma: float = 0.3
 
     def exact_silhouette_iters(self) -> int:
         """How many of the silhouette iterations go through Mitsuba (the rest, first, through the contour term)."""
@@ -166,6 +174,14 @@ class BodyFit:
     clothed_vertices: np.ndarray | None = None
 
 
+# Segments whose 3D directions the world-landmark term compares, by keypoint name ("mid_hip" and
+# "mid_shoulder": the midpoints): the limbs (their depth), the shoulder and hip lines (twist),
+# the spine (lean).
+WORLD_SEGMENTS = (
+    ("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"), ("right_shoulder", "right_elbow"), ("right_elbow", "right_wrist"),
+    ("left_hip", "left_knee"), ("left_knee", "left_ankle"), ("right_hip", "right_knee"), ("right_knee", "right_ankle"),
+    ("right_shoulder", "left_shoulder"), ("right_hip", "left_hip"), ("mid_hip", "mid_shoulder"),
+)
 # Depth the projection's division is clamped to while the camera moves, metres.
 MIN_DEPTH = 1e-3
 # Geman-McClure scale of the keypoint residuals, as a fraction of the person's height; the
@@ -238,7 +254,41 @@ class _Objective:
         self.focal_35mm = focal_35mm
         self.standing_height = StandingHeight(body) if cfg.height_prior is not None else None
         self.interior = MaskInterior(mask) if mask is not None and mask.any() and cfg.interior_weight > 0 else None
+        self.world = None
         self.set_intrinsics(K)
+
+    def set_world_landmarks(self, landmarks: np.ndarray, visibility: np.ndarray | None, mediapipe_index) -> None:
+        """MediaPipe's world landmarks (33, 3) (metres, hip-centred, x right, y down, z away from
+        the camera: the axes of the camera's frame) and their visibility (33,), as targets of
+        :meth:`world_term`; ``mediapipe_index``: the landmark of each keypoint (-1: none)."""
+        names = list(self.body.joint_names)
+        idx = np.asarray(mediapipe_index)
+        have = idx >= 0
+        target = np.zeros((len(names), 3))
+        target[have] = np.asarray(landmarks, np.float64)[idx[have]]
+        vis = np.zeros(len(names))
+        vis[have] = 1.0 if visibility is None else np.clip(np.asarray(visibility, np.float64)[idx[have]], 0, 1)
+        ends = {"mid_hip": ("left_hip", "right_hip"), "mid_shoulder": ("left_shoulder", "right_shoulder")}
+        extra = [np.mean([target[names.index(e)] for e in ends[m]], 0) for m in ends]
+        target = np.vstack([target, extra])
+        vis = np.concatenate([vis, [min(vis[names.index(e)] for e in ends[m]) for m in ends]])
+        order = names + list(ends)
+        pairs = np.array([(order.index(a), order.index(b)) for a, b in WORLD_SEGMENTS])
+        dt = self.body.dtype
+        self.world = (torch.as_tensor(target, dtype=dt), torch.from_numpy(pairs), torch.as_tensor(np.minimum(vis[pairs[:, 0]], vis[pairs[:, 1]]), dtype=dt),
+                      [(names.index(a), names.index(b)) for a, b in ends.values()])
+
+    def world_term(self, joints: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
+        """The fitted joints' (K, 3) segment directions in the camera's frame against the world
+        landmarks' (:func:`~diffav.fit.terms.direction_energy`), ``cfg.world_weight`` per
+        segment (0 without landmarks)."""
+        if self.world is None or self.cfg.world_weight <= 0:
+            return joints.sum() * 0.0
+        target, pairs, weight, mids = self.world
+        pc = joints @ R.T
+        pc = torch.cat([pc, torch.stack([(pc[a] + pc[b]) / 2 for a, b in mids])])
+        s2 = self.cfg.world_sigma**2
+        return self.cfg.world_weight * len(pairs) * direction_energy(pc, target, pairs, weight, s2)
 
     def set_intrinsics(self, K: np.ndarray) -> None:
         self.K = torch.as_tensor(K, dtype=self.body.dtype)
@@ -348,7 +398,8 @@ def fit_keypoints(obj: _Objective, st: FitState, cfg: FitConfig) -> FitState:
         R, t = obj.space.camera_rt(st)
         coeffs = obj.coeffs(st)  # once for the keypoints and the height prior
         joints, K = obj.joints(st, coeffs=coeffs), obj.intrinsics(st)
-        return obj.keypoint_term(joints, R, t, K) + obj.interior_term(joints, R, t, K) + obj.prior_term(st, coeffs=coeffs)
+        return (obj.keypoint_term(joints, R, t, K) + obj.interior_term(joints, R, t, K) + obj.world_term(joints, R)
+                + obj.prior_term(st, coeffs=coeffs))
 
     sched = CosineDecay(opt, max(cfg.keypoint_iters, 1), eta_min=cfg.lr * 0.1)
     minimise(opt, cfg.keypoint_iters, body_step, scheduler=sched)
@@ -435,7 +486,7 @@ def fit_silhouette(obj: _Objective, st: FitState, target: SilhouetteTarget, cfg:
         vertices, joints = obj.keypoint_model.with_vertices(obj.space.pose(st), obj.space.shape(st),
                                                            obj.space.offsets(st) if cfg.clothing else None)
         R, t = obj.space.camera_rt(st)
-        rest = obj.keypoint_term(joints[0], R, t) + obj.interior_term(joints[0], R, t) + obj.prior_term(st)
+        rest = obj.keypoint_term(joints[0], R, t) + obj.interior_term(joints[0], R, t) + obj.world_term(joints[0], R) + obj.prior_term(st)
         if i < first_exact:
             loss = cfg.silhouette_weight * target.contour_loss(vertices[0], R, t) * 100.0 + rest
             contour_values.append(float(loss.detach()))
@@ -470,7 +521,8 @@ def body_surface(vertices: np.ndarray, body, camera, label_map=None, texture=Non
 
 
 def fit_body(body, keypoints: np.ndarray, K: np.ndarray, width: int, height: int, mask: np.ndarray | None = None,
-             cut_off: list[str] | None = None, cfg: FitConfig | None = None, estimate_focal: bool = False) -> BodyFit:
+             cut_off: list[str] | None = None, cfg: FitConfig | None = None, estimate_focal: bool = False,
+             world_landmarks: np.ndarray | None = None, world_visibility: np.ndarray | None = None) -> BodyFit:
     """Fit pose, shape and camera to the keypoints (and the mask).
 
     Args:
@@ -482,10 +534,13 @@ def fit_body(body, keypoints: np.ndarray, K: np.ndarray, width: int, height: int
             keypoint stage fits it, under :data:`~diffav.photo.prior.FOCAL_PRIOR`, and the
             returned camera carries the one chosen (``metrics["focal"]``: start and fitted, pixels, and
             the fitted one 35 mm-equivalent).
+        world_landmarks: (33, 3) MediaPipe's 3D world landmarks of the same person
+            (:attr:`diffav.photo.detect.Detection.world_landmarks`), world_visibility: (33,),
+            for the world-landmark term (``cfg.world_weight``); None: none.
     """
     cfg = cfg or FitConfig()
     with torch_threads(cfg.torch_threads):
-        return _fit_body(body, keypoints, K, width, height, mask, cut_off, cfg, estimate_focal)
+        return _fit_body(body, keypoints, K, width, height, mask, cut_off, cfg, estimate_focal, world_landmarks, world_visibility)
 
 
 def focal_35mm_of(focal_px: float, width: int, height: int) -> float:
@@ -494,7 +549,8 @@ def focal_35mm_of(focal_px: float, width: int, height: int) -> float:
     return float(focal_px) * FULL_FRAME_DIAGONAL_MM / math.hypot(width, height)
 
 
-def _fit_body(body, keypoints, K, width, height, mask, cut_off, cfg: FitConfig, estimate_focal: bool = False) -> BodyFit:
+def _fit_body(body, keypoints, K, width, height, mask, cut_off, cfg: FitConfig, estimate_focal: bool = False, world_landmarks=None,
+              world_visibility=None) -> BodyFit:
     from concurrent.futures import ThreadPoolExecutor
 
     seconds = {}
@@ -502,6 +558,10 @@ def _fit_body(body, keypoints, K, width, height, mask, cut_off, cfg: FitConfig, 
     space = PhotoSpace(body)
     height_px = person_height_px(mask, keypoints)
     obj = _Objective(body, space, keypoints, K, height_px, cfg, focal_35mm_of(K[0, 0], width, height) if estimate_focal else None, mask)
+    if world_landmarks is not None and cfg.world_weight > 0:
+        from diffav.photo.detect import MEDIAPIPE_TO_KEYPOINTS
+
+        obj.set_world_landmarks(world_landmarks, world_visibility, MEDIAPIPE_TO_KEYPOINTS)
     st = initial_state(body, keypoints, K, mask, cut_off or [])
     st = fit_keypoints(obj, st, cfg)
     metrics: dict = {}
