@@ -507,7 +507,8 @@ def test_every_completion_option_completes_the_photo_partial(synth, fitted, body
 
 def test_avatar_command_with_a_baseline_completion(synth, tiny_models, tmp_path):
     """diffav avatar --completion mirror, end to end: the report names the method and carries the
-    garment-consistency score."""
+    garment-consistency score; --glb-pose rest stands the GLB's scene in Anny's rest pose."""
+    from diffav.avatar.gltf import read_glb
     from diffav.cli.avatar_cmd import main
 
     _, files = synth
@@ -515,10 +516,11 @@ def test_avatar_command_with_a_baseline_completion(synth, tiny_models, tmp_path)
     rc = main([str(files["photo"]), "--out", str(out), "--mask", str(files["mask"]), "--keypoints", str(files["keypoints"]),
                "--labels", str(files["labels"]), "--models", str(tiny_models), "--completion", "mirror",
                "--keypoint-iters", "60", "--silhouette-iters", "4", "--silhouette-res", "96", "--views", "0",
-               "--turntable-res", "64", "--spp", "4", "--texture-size", "128", "--no-progress"])
+               "--turntable-res", "64", "--spp", "4", "--texture-size", "128", "--glb-pose", "rest", "--no-progress"])
     assert rc == 0
     rep = json.loads((out / "report.json").read_text())
     assert rep["input"]["completion"] == "mirror"
+    assert read_glb((out / "avatar.glb").read_bytes())[0]["asset"]["extras"]["pose"] == "rest"
     gc = rep["metrics"]["garment_consistency"]
     assert gc is not None and set(gc) >= {"labels", "worst_delta_e"}
     assert set(rep["metrics"]["garment_consistency_natural_range"]) == {"skin", "hair", "upper", "lower"}

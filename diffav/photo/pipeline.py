@@ -26,6 +26,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -89,6 +90,9 @@ class PhotoAvatarConfig:
             (Anny's shipped MPFB2 walk cycle, in place; a procedural walk if anny ships none); None:
             no reposing animation.
         reshape: phenotype changes to animate, e.g. 'weight=0.9,height=0.3'; None: none.
+        glb_pose: the pose avatar.glb's scene stands in: 'fitted' (the photo's pose) or 'rest'
+            (Anny's rest pose, arms at about 45 degrees: what a rigger or game engine expects).
+            The skeleton, skin and clips are the same either way.
         animation: animation format: gif or mp4 (mp4 needs diffav[video]).
         progress: show a progress bar.
         torch_threads: torch's intra-op threads in every stage (None: torch's default, one per
@@ -126,6 +130,7 @@ class PhotoAvatarConfig:
     spp: int = 16
     repose: str | None = None
     reshape: str | None = None
+    glb_pose: Literal["fitted", "rest"] = "fitted"
     animation: str = "gif"
     progress: bool = True
     torch_threads: int | None = 1
@@ -133,6 +138,8 @@ class PhotoAvatarConfig:
     def validate(self) -> PhotoAvatarConfig:
         if not self.photo:
             raise InputError("give the photo: diffav avatar PHOTO --out DIR")
+        if self.glb_pose not in ("fitted", "rest"):
+            raise InputError(f"--glb-pose {self.glb_pose!r}: choose fitted or rest")
         for name in ("max_side", "texture_size", "turntable_res", "spp", "silhouette_res"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
@@ -424,9 +431,9 @@ def photo_texture(avatar, photo, mask, body, fit, completion=None):
     return replace(avatar, texture=composite_visible(avatar.texture, hi))
 
 
-def write_outputs(out: Path, avatar, completion, partial, fit_info: dict, repose: str | None = None) -> dict:
+def write_outputs(out: Path, avatar, completion, partial, fit_info: dict, repose: str | None = None, glb_pose: str = "fitted") -> dict:
     """The avatar folder's files; avatar.glb is rigged, with the walk (and ``repose``, a pose
-    file) as animation clips."""
+    file) as animation clips, its scene in the fitted pose or (``glb_pose='rest'``) Anny's rest pose."""
     from diffav.anim.clips import avatar_clips
     from diffav.avatar.export import export_glb, export_obj
     from diffav.body import default_body
@@ -435,7 +442,8 @@ def write_outputs(out: Path, avatar, completion, partial, fit_info: dict, repose
     from diffav.io.images import write_exr, write_png
 
     body = default_body()
-    paths = {"glb": export_glb(avatar, out / "avatar.glb", body, avatar_clips(body, avatar.pose, avatar.shape, repose))}
+    clips = avatar_clips(body, avatar.pose, avatar.shape, repose)
+    paths = {"glb": export_glb(avatar, out / "avatar.glb", body, clips, rest_pose=glb_pose == "rest")}
     paths.update({f"obj_{k}" if k != "obj" else "obj": v for k, v in export_obj(avatar, out / "avatar.obj").items()})
     paths["texture"] = write_png(out / "texture.png", numpy_hwc(completion.texture))
     paths["segmentation"] = write_png(out / "segmentation.png", completion.segmentation.cpu().numpy().astype(np.uint8))
@@ -605,7 +613,7 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
             avatar, fit = refined.avatar, refined.fit
             mesh, _ = avatar_render_mesh(avatar)
         consistency = st.run("consistency", garment_consistency_of, avatar, completion, partial, completer.ctx)
-        outputs = st.run("export", write_outputs, out, avatar, completion, partial, fit_record(body, photo, fit, evidence, focal), cfg.repose)
+        outputs = st.run("export", write_outputs, out, avatar, completion, partial, fit_record(body, photo, fit, evidence, focal), cfg.repose, cfg.glb_pose)
         from diffav.photo.animate import AvatarFilm, animations
 
         def animate():
