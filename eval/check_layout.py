@@ -48,8 +48,8 @@ def xatlas_copy(obj: Path, out: Path, resolution: int) -> tuple[Path, float, int
     """``obj`` with a new UV layout made by xatlas; (path, seconds, charts)."""
     import xatlas
 
-    from diffav.avatar.export import obj_text
     from diffav.edit.layout import read_layout_mesh
+    from diffav.io.mesh import obj_bytes
 
     m = read_layout_mesh(obj)
     t0 = time.perf_counter()
@@ -60,7 +60,7 @@ def xatlas_copy(obj: Path, out: Path, resolution: int) -> tuple[Path, float, int
     atlas.generate(xatlas.ChartOptions(), pack)
     seconds = time.perf_counter() - t0
     vmap, idx, uv = atlas[0]
-    out.write_bytes(obj_text(m.vertices[vmap], uv, idx, idx, "none.mtl", "xatlas"))
+    out.write_bytes(obj_bytes(m.vertices[vmap], idx, uv, idx, comment="diffav avatar", mtl="none.mtl", material="xatlas"))
     return out, seconds, int(atlas.chart_count)
 
 
@@ -131,15 +131,16 @@ def render_check(folder: Path, xa: Path, size: int, out: Path, res: int, spp: in
 
 def near_body_check(folder: Path, out: Path, size: int, body) -> dict:
     """The avatar's body without its clothing offsets as an export target (Anny's layout)."""
-    from diffav.avatar.export import obj_text
     from diffav.edit.folder import read_avatar
     from diffav.edit.layout import export_layout
     from diffav.edit.writer import build_avatar
+    from diffav.io.mesh import obj_bytes
 
     maps = read_avatar(folder)
     naked = build_avatar(body, maps.replaced(displacement=np.zeros_like(maps.displacement)))
     target = out / "unclothed.obj"
-    target.write_bytes(obj_text(naked.vertices, naked.uv, naked.faces, naked.uv_faces, "none.mtl", "unclothed"))
+    target.write_bytes(obj_bytes(naked.vertices, naked.faces, naked.uv, naked.uv_faces, comment="diffav avatar", mtl="none.mtl",
+                                     material="unclothed"))
     ex = export_layout(folder, target, size=size, min_coverage=0.0)
     return {"covered_fraction": ex.report["covered_fraction"], "distance_mm": ex.report["distance_mm"],
             "max_distance_mm": ex.report["max_distance_mm"], "texels": ex.report["texels"]}

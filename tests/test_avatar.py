@@ -164,12 +164,12 @@ def test_obj_export_writes_three_files_that_reload(avatar, tmp_path):
 
 
 def test_obj_export_is_all_or_nothing(avatar, tmp_path, monkeypatch):
-    from diffav.io import images
+    from diffav.io import mesh
 
     def fail(*args, **kwargs):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(images, "write_png", fail)
+    monkeypatch.setattr(mesh, "write_png", fail)  # the OBJ writer's texture write
     with pytest.raises(OSError):
         export_obj(avatar, tmp_path / "avatar.obj")
     assert list(tmp_path.iterdir()) == []

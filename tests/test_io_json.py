@@ -20,8 +20,8 @@ def test_json_safe_and_write_json(tmp_path):
 
 
 def test_remove_temporaries(tmp_path):
-    """Only atomic_path's temporaries go (its exact names), and only the given target's when a
-    stem is given; a user's own dotfiles stay."""
+    """Only atomic_path's temporary files and write_obj's temporary folders go (their exact
+    names), and only the given target's when a stem is given; a user's own dotfiles stay."""
     from diffav.io.atomic import atomic_path
 
     with atomic_path(tmp_path / "a.png") as t:
@@ -30,9 +30,15 @@ def test_remove_temporaries(tmp_path):
              ".a.short.tmp.png")
     for name in names:
         (tmp_path / name).write_text("x")
-    assert remove_temporaries(tmp_path, "a.") == 2
-    left = [".a.short.tmp.png", ".ab.x1y2z3w4.tmp.png", ".b.x1y2z3w4.tmp.exr", ".config.tmp", ".hidden", "a.png", "c.tmp"]
+    # write_obj's folders, as mkdtemp names them, with a file in one; and a user's dotfolder.
+    for name in (".a.obj.k3x9ab_c", ".scan.obj.q1w2e3r4", ".b.obj"):
+        (tmp_path / name).mkdir()
+    (tmp_path / ".scan.obj.q1w2e3r4" / "scan.png").write_text("x")
+    assert remove_temporaries(tmp_path, "a.") == 3
+    left = [".a.short.tmp.png", ".ab.x1y2z3w4.tmp.png", ".b.obj", ".b.x1y2z3w4.tmp.exr", ".config.tmp", ".hidden", ".scan.obj.q1w2e3r4",
+            "a.png", "c.tmp"]
     assert sorted(p.name for p in tmp_path.iterdir()) == left
-    assert remove_temporaries(tmp_path) == 2
-    assert sorted(p.name for p in tmp_path.iterdir()) == [n for n in left if n not in (".ab.x1y2z3w4.tmp.png", ".b.x1y2z3w4.tmp.exr")]
+    assert remove_temporaries(tmp_path) == 3
+    gone = (".ab.x1y2z3w4.tmp.png", ".b.x1y2z3w4.tmp.exr", ".scan.obj.q1w2e3r4")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [n for n in left if n not in gone]
     assert remove_temporaries(tmp_path / "missing") == 0

@@ -44,8 +44,8 @@ def avatar(tmp_path_factory, body):
 def xatlas_obj(avatar, tmp_path_factory):
     """The avatar's own mesh (avatar.obj) with a new UV layout made by xatlas."""
     xatlas = pytest.importorskip("xatlas")
-    from diffav.avatar.export import obj_text
     from diffav.edit.layout import read_layout_mesh
+    from diffav.io.mesh import obj_bytes
 
     m = read_layout_mesh(avatar / "avatar.obj")
     atlas = xatlas.Atlas()
@@ -55,7 +55,7 @@ def xatlas_obj(avatar, tmp_path_factory):
     atlas.generate(xatlas.ChartOptions(), pack)
     vmap, idx, uv = atlas[0]
     path = tmp_path_factory.mktemp("xatlas") / "xatlas.obj"
-    path.write_bytes(obj_text(m.vertices[vmap], uv, idx, idx, "none.mtl", "xatlas"))
+    path.write_bytes(obj_bytes(m.vertices[vmap], idx, uv, idx, comment="diffav avatar", mtl="none.mtl", material="xatlas"))
     return path
 
 
@@ -148,18 +148,18 @@ def test_imported_texture_renders_as_its_own_mesh_does(avatar, xatlas_obj, tmp_p
 
 def test_texels_off_the_other_mesh_are_reported_not_filled(avatar, xatlas_obj, tmp_path):
     """Export into a layout whose mesh is half off the body; import from a mesh of half the body."""
-    from diffav.avatar.export import obj_text
     from diffav.cli.layout_cmd import import_main
     from diffav.edit.folder import read_avatar
     from diffav.edit.layout import export_layout, import_texture, read_layout_mesh
     from diffav.io.images import read_label_map, write_png
+    from diffav.io.mesh import obj_bytes
 
     src = read_layout_mesh(xatlas_obj)
     v = src.vertices.copy()
     upper = v[:, 1] > np.median(v[:, 1])
     v[upper] += (0.0, 0.0, 0.2)  # the top half 20 cm in front of the body (its faces torn at the cut)
     off = tmp_path / "half_off.obj"
-    off.write_bytes(obj_text(v, src.uv, src.faces, src.uv_faces, "none.mtl", "half"))
+    off.write_bytes(obj_bytes(v, src.faces, src.uv, src.uv_faces, comment="diffav avatar", mtl="none.mtl", material="half"))
     ex = export_layout(avatar, off, size=256, min_coverage=0.2)
     t = ex.report["texels"]
     far = ex.layout & ~ex.baked
@@ -170,7 +170,8 @@ def test_texels_off_the_other_mesh_are_reported_not_filled(avatar, xatlas_obj, t
     # Import from the lower half of the body only: the upper half keeps the avatar's texture.
     keep = ~upper[src.faces].any(1)
     lower = tmp_path / "lower.obj"
-    lower.write_bytes(obj_text(src.vertices, src.uv, src.faces[keep], src.uv_faces[keep], "none.mtl", "lower"))
+    lower.write_bytes(obj_bytes(src.vertices, src.faces[keep], src.uv, src.uv_faces[keep], comment="diffav avatar", mtl="none.mtl",
+                                     material="lower"))
     tex = np.full((64, 64, 3), 0.8, np.float32)
     write_png(tmp_path / "grey.png", (tex * 255).astype(np.uint8))
     own = read_avatar(avatar)
@@ -194,14 +195,15 @@ def test_texels_off_the_other_mesh_are_reported_not_filled(avatar, xatlas_obj, t
 def test_texture_coordinates_outside_the_map_are_reported(avatar, xatlas_obj, tmp_path):
     """A layout half outside [0, 1] (its u shifted by 0.5): on export, its faces there get no
     texel and are counted; on import, the avatar texels that land there keep their own texture."""
-    from diffav.avatar.export import obj_text
     from diffav.edit.folder import read_avatar
     from diffav.edit.layout import export_layout, import_texture, read_layout_mesh
     from diffav.io.images import write_png
+    from diffav.io.mesh import obj_bytes
 
     src = read_layout_mesh(xatlas_obj)
     shifted = tmp_path / "shifted.obj"
-    shifted.write_bytes(obj_text(src.vertices, src.uv + (0.5, 0.0), src.faces, src.uv_faces, "none.mtl", "shifted"))
+    shifted.write_bytes(obj_bytes(src.vertices, src.faces, src.uv + (0.5, 0.0), src.uv_faces, comment="diffav avatar", mtl="none.mtl",
+                                       material="shifted"))
     ex = export_layout(avatar, shifted, size=128, min_coverage=0.0)
     faces = ex.report["target_faces"]
     assert faces["uv_outside_unit_square"] > 0.2 * faces["total"] and faces["without_texels"] >= faces["uv_outside_unit_square"]
@@ -286,16 +288,16 @@ def test_rest_pose_surface(avatar, body, tmp_path):
     """--pose rest: a mesh that lies on the clothed avatar in Anny's rest pose (the GLB's bind
     pose; the avatar's own mesh there, its layout turned and shrunk) is found on it; --pose
     fitted (the generated subject's A-pose) finds much of it off the body."""
-    from diffav.avatar.export import obj_text
     from diffav.edit.folder import read_avatar
     from diffav.edit.layout import export_layout
     from diffav.edit.writer import build_avatar
+    from diffav.io.mesh import obj_bytes
 
     av = build_avatar(body, read_avatar(avatar))
     a = np.radians(30.0)
     uv = 0.5 + ((av.uv - 0.5) @ np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])) * 0.68
     target = tmp_path / "rest.obj"
-    target.write_bytes(obj_text(av.rest_vertices, uv, av.faces, av.uv_faces, "none.mtl", "rest"))
+    target.write_bytes(obj_bytes(av.rest_vertices, av.faces, uv, av.uv_faces, comment="diffav avatar", mtl="none.mtl", material="rest"))
     rest = export_layout(avatar, target, size=128, pose="rest")
     assert rest.report["covered_fraction"] == 1.0 and rest.report["distance_mm"]["median"] < 0.1
     fitted = export_layout(avatar, target, size=128, pose="fitted", min_coverage=0.0)

@@ -103,14 +103,16 @@ def test_resume_generates_only_missing(runs):
 
 
 def test_regenerating_a_subject_removes_a_killed_write(tmp_path):
-    """A subject folder holding a killed run's temporary file (no params.json: not done) is
-    generated again, and the temporary file goes."""
+    """A subject folder holding a killed run's temporary file and write_obj's temporary folder
+    (no params.json: not done) is generated again, and both go."""
     folder = tmp_path / "c" / "subject_00000"
     folder.mkdir(parents=True)
     (folder / ".scan.k3x9ab_c.tmp.obj").write_text("v 0 0")
+    (folder / ".scan.obj.q1w2e3r4").mkdir()  # write_obj's folder for scan.obj/.mtl/.png
+    (folder / ".scan.obj.q1w2e3r4" / "scan.png").write_text("x")
     r = _run(tmp_path / "c", 1)
     assert r["generated"] == 1
-    assert (folder / "params.json").is_file() and not list(folder.glob(".*tmp*"))
+    assert (folder / "params.json").is_file() and not list(folder.glob(".*"))
 
 
 def test_a_failing_subject_is_reported_and_the_run_goes_on(runs, monkeypatch, capsys):

@@ -312,9 +312,9 @@ def export_layout(avatar_dir: str | Path, target: str | Path, size: int = 1024, 
 
 def write_layout_export(out: str | Path, result: LayoutExport) -> dict[str, str]:
     """Write :func:`export_layout`'s result into the folder ``out`` (see the module docstring)."""
-    from diffav.avatar.export import mtl_text, obj_text
     from diffav.io.atomic import write_bytes, write_json
     from diffav.io.images import to_uint8, write_png
+    from diffav.io.mesh import mtl_bytes, obj_bytes
 
     names = {"texture": "texture.png", "segmentation": "segmentation.png", "coverage": "coverage.png",
              "report": "layout.json", "obj": "layout.obj", "mtl": "layout.mtl"}
@@ -323,8 +323,9 @@ def write_layout_export(out: str | Path, result: LayoutExport) -> dict[str, str]
         write_png(tmp / names["segmentation"], result.segmentation)
         write_png(tmp / names["coverage"], coverage_image(result.layout, result.baked))
         t = result.target
-        write_bytes(tmp / names["mtl"], mtl_text("layout", names["texture"]))
-        write_bytes(tmp / names["obj"], obj_text(t.vertices, t.uv, t.faces, t.uv_faces, names["mtl"], "layout"))
+        write_bytes(tmp / names["mtl"], mtl_bytes("layout", names["texture"]))
+        write_bytes(tmp / names["obj"], obj_bytes(t.vertices, t.faces, t.uv, t.uv_faces, comment="diffav avatar",
+                                                  mtl=names["mtl"], material="layout"))
         write_json(tmp / names["report"], {**result.report, "files": names})
     return {k: str(Path(out) / v) for k, v in names.items()}
 

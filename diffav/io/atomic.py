@@ -76,21 +76,28 @@ def atomic_path(target: str | Path):
 
 
 def remove_temporaries(folder: str | Path, stem: str = "") -> int:
-    """Delete the temporary files :func:`atomic_path` leaves in ``folder`` when a process is
-    killed mid-write (``.<stem>.<random>.tmp<suffix>``), those of targets named ``stem...`` or
-    all of them. Call it only where no other process is writing into ``folder``. Returns how
-    many went."""
+    """Delete the temporaries a process killed mid-write leaves in ``folder``: the files of
+    :func:`atomic_path` (``.<stem>.<random>.tmp<suffix>``) and the folders of
+    :func:`diffav.io.mesh.write_obj` (``.<stem>.obj.<random>/``), those of targets named
+    ``stem...`` or all of them. Call it only where no other process is writing into ``folder``.
+    Returns how many went."""
     import re
+    import shutil
 
     # Exactly atomic_path's names: "." + target stem + "." + mkstemp's 8 random characters +
-    # ".tmp" + the target's suffix; a user's own dotfile in the folder is never matched.
+    # ".tmp" + the target's suffix; and write_obj's: "." + stem + ".obj." + mkdtemp's 8 random
+    # characters. A user's own dotfile or dotfolder in the folder is never matched.
     own = re.compile(r"\.(.+)\.[a-z0-9_]{8}\.tmp(\.[^.]+)?")
+    own_dir = re.compile(r"\.(.+)\.obj\.[a-z0-9_]{8}")
     n = 0
     folder = Path(folder)
     if folder.is_dir():
-        for p in folder.glob(f".{stem}*.tmp*"):
+        for p in folder.glob(f".{stem}*"):
             if p.is_file() and own.fullmatch(p.name):
                 p.unlink(missing_ok=True)
+                n += 1
+            elif p.is_dir() and not p.is_symlink() and own_dir.fullmatch(p.name):
+                shutil.rmtree(p, ignore_errors=True)
                 n += 1
     return n
 

@@ -26,6 +26,7 @@ import numpy as np
 from diffav.core.labels import GARMENT_LABELS
 from diffav.io.atomic import remove_temporaries, write_bytes, write_json
 from diffav.io.images import write_exr, write_png
+from diffav.io.mesh import write_obj
 
 FILES = (
     "scan.obj",
@@ -37,26 +38,6 @@ FILES = (
     "gt_displacement.exr",
     "registration.npz",
 )
-
-
-def obj_text(vertices: np.ndarray, uv: np.ndarray, faces: np.ndarray, uv_faces: np.ndarray, mtl: str = "scan.mtl") -> bytes:
-    """An OBJ file: ``v`` (metres, 6 decimals), ``vt``, and ``f v/vt`` triangles (1-based)."""
-    head = f"# diffav synthetic scan\nmtllib {mtl}\nusemtl scan\n"
-    v = np.asarray(vertices, np.float64)
-    t = np.asarray(uv, np.float64)
-    f = np.stack([np.asarray(faces) + 1, np.asarray(uv_faces) + 1], axis=2).reshape(-1, 6)
-    # One %-format over a flat tuple is about 10x faster than np.savetxt.
-    parts = [
-        head,
-        ("v %.6f %.6f %.6f\n" * len(v)) % tuple(v.ravel()),
-        ("vt %.6f %.6f\n" * len(t)) % tuple(t.ravel()),
-        ("f %d/%d %d/%d %d/%d\n" * len(f)) % tuple(f.ravel().tolist()),
-    ]
-    return "".join(parts).encode()
-
-
-def mtl_text(texture: str = "scan.png") -> bytes:
-    return f"newmtl scan\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd {texture}\n".encode()
 
 
 def _npy_bytes(arr: np.ndarray) -> bytes:
@@ -98,9 +79,7 @@ def write_subject(folder: str | Path, subj, preset: str, uv_res: int, texture_re
     (folder / "params.json").unlink(missing_ok=True)
     remove_temporaries(folder)  # of a run killed while writing this subject (the folder is its own)
     s = subj.scan
-    write_bytes(folder / "scan.obj", obj_text(s.vertices, s.uv, s.faces, s.uv_faces))
-    write_bytes(folder / "scan.mtl", mtl_text())
-    write_png(folder / "scan.png", subj.texture)
+    write_obj(folder / "scan.obj", s.vertices, s.faces, s.uv, s.uv_faces, subj.texture, comment="diffav synthetic scan")
     write_bytes(folder / "scan_face_labels.npy", _npy_bytes(subj.scan_labels.astype(np.uint8)))
     write_png(folder / "gt_texture.png", subj.gt_texture)
     write_png(folder / "gt_segmentation.png", subj.segmentation.astype(np.uint8))
