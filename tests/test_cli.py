@@ -372,8 +372,7 @@ def test_completion_is_a_choice_and_its_spellings_still_parse(capsys, tmp_path):
     help without Sphinx markup; a method outside them is refused when parsing (exit 2); mean-part and
     mean_part both still parse (the error is then about the missing photo, one line)."""
     from diffav.cli.avatar_cmd import COMPLETION_CHOICES
-    from diffav.completion.methods import BASELINE_COMPLETIONS
-    from diffav.photo.pipeline import LEARNT_COMPLETIONS
+    from diffav.completion.methods import BASELINE_COMPLETIONS, LEARNT_COMPLETIONS
 
     assert set(COMPLETION_CHOICES) >= {*LEARNT_COMPLETIONS, "mean-part", "mean_part", "telea", "mirror", "prior"}
     assert main(["avatar", "--help"]) == 0

@@ -15,12 +15,12 @@ from typing import Annotated, Literal
 
 import tyro
 
-from diffav.completion.methods import BASELINE_COMPLETIONS
-from diffav.photo.pipeline import LEARNT_COMPLETIONS, PhotoAvatarConfig
+from diffav.completion.methods import BASELINE_COMPLETIONS, LEARNT_COMPLETIONS
+from diffav.photo.pipeline import PhotoAvatarConfig
 
-# --completion's choices, from where the methods are declared: the networks' (photo.pipeline)
-# and the baselines' (completion.methods), spelt with dashes; the underscore spelling the job
-# has always accepted too (mean_part), last.
+# --completion's choices, from where the methods are declared (completion.methods): the
+# networks' and the baselines', spelt with dashes; the underscore spelling the job has always
+# accepted too (mean_part), last.
 COMPLETION_CHOICES: tuple[str, ...] = (
     *LEARNT_COMPLETIONS,
     *(c.replace("_", "-") for c in BASELINE_COMPLETIONS),

@@ -30,14 +30,10 @@ from typing import Literal
 
 import numpy as np
 
+from diffav.completion.methods import LEARNT_COMPLETIONS
 from diffav.errors import InputError
 
 log = logging.getLogger(__name__)
-
-
-# The completions that run the networks: as they are, or held to the structural prior
-# (:mod:`diffav.completion.guided`); the rest are the baselines of :mod:`diffav.completion.baselines`.
-LEARNT_COMPLETIONS: tuple[str, ...] = ("model", "guided", "learned")
 
 
 @dataclass
