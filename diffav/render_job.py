@@ -37,8 +37,8 @@ class RenderJobConfig:
             render the default body (Anny) in a procedural texture.
         texture: an image that replaces the mesh's texture (the mesh needs uv coordinates).
         out: output folder.
-        rig: camera rig: ``orbit`` (N views around the vertical axis), ``frontal`` (K random,
-            roughly frontal views, yaw in [-pi/2, pi/2]), ``turntable``, or ``camera`` (--camera).
+        rig: camera rig: 'orbit' (N views around the vertical axis), 'frontal' (K random,
+            roughly frontal views, yaw in [-pi/2, pi/2]), 'turntable', or 'camera' (--camera).
         views: number of views (rig 'camera' renders every camera of the file instead).
         res: image width and height, pixels (rig 'camera': the width; the height keeps the
             camera's aspect ratio).

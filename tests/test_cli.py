@@ -367,6 +367,24 @@ def test_top_help_lists_every_command_with_its_summary(capsys, monkeypatch):
         assert name in usage and f"{name}" in out and summary in out, name
 
 
+def test_no_sphinx_markup_in_any_commands_help(capsys, monkeypatch):
+    """Every command's --help is plain text: the field docstrings it is built from carry no
+    Sphinx roles (:mod:`...`, :func:`...`) and no ``literals`` (wide columns: no role wrapped
+    across two lines)."""
+    import re
+
+    from diffav.cli.main import COMMANDS, MODULES, NESTED
+
+    monkeypatch.setenv("COLUMNS", "400")
+    commands = [[c] for c in COMMANDS] + [[c] for c in MODULES] + [[g, s] for g, sub in NESTED.items() for s in sub] + [[]]
+    for argv in commands:
+        assert main([*argv, "--help"]) == 0, argv
+        out = capsys.readouterr().out
+        assert out.strip(), argv
+        markup = re.findall(r":[a-z]+:`[^`]*`|``[^`]*``", out)
+        assert not markup, (argv, markup)
+
+
 def test_completion_is_a_choice_and_its_spellings_still_parse(capsys, tmp_path):
     """``diffav avatar --help`` lists --completion's methods (from where they are declared), its
     help without Sphinx markup; a method outside them is refused when parsing (exit 2); mean-part and

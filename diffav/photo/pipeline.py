@@ -69,7 +69,7 @@ class PhotoAvatarConfig:
             lenses, and on the validation seed (31, 3 photos as a user) the best of 36, 42 and
             50 mm (fitted / true hip depth 0.94-1.01 with the height prior, 1.09-1.14 at 50 mm).
             The synthetic photos are all 40 degrees (42 mm) wide, so this suits them best; one
-            photo does not tell its focal length (see :mod:`diffav.photo.fit`).
+            photo does not tell its focal length (see diffav.photo.fit).
         max_side: the job works on the photo scaled to at most this many pixels.
         refine: optimise a small camera/pose correction, the outline (per-vertex) and the seen texels against the photo.
         refine_iters: refinement iterations of the pose, camera and clothing thickness.

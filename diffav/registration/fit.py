@@ -50,7 +50,7 @@ class ScanFitConfig:
         free_iters: iterations with free vertices.
         surface_sigma: Geman-McClure scale of surface distances, metres.
         coupling_sigma: how far free vertices may leave the body at weight 1, metres.
-        laplacian_sigma: scale of the Laplacian of ``A - M``, metres.
+        laplacian_sigma: scale of the Laplacian of A - M, metres.
         samples: scan points sampled per iteration.
         prior_weight: weight of the pose and shape priors against the surface energies.
         inside_weight: weight of the body lying inside the scan in the pose-and-shape phase

@@ -36,10 +36,10 @@ class BuildConfig:
         seg_views: views on two elevation rings for segmentation projection.
         seed: everything random (cameras, lighting, backgrounds, corruption) derives from it.
         corrupt: apply DensePose-like corruption to the IUV before the partial maps are taken.
-        shading: ``lit`` path traces random studio lighting; ``albedo`` renders the surface
-            colour with no shading (Mitsuba's ``aov`` integrator), to check the UV lookup.
+        shading: 'lit' path traces random studio lighting; 'albedo' renders the surface
+            colour with no shading (Mitsuba's 'aov' integrator), to check the UV lookup.
         fov: horizontal field of view.
-        contact_sheets: write ``contact/<subject>.png`` (not hashed: cosmetic).
+        contact_sheets: write contact/<subject>.png (not hashed: cosmetic).
     """
 
     res: int = 256
@@ -90,10 +90,10 @@ class RunOptions:
     """How a build runs; none of it changes the output.
 
     Attributes:
-        shard: ``(i, n)``: take the subjects at positions i, i + n, ... of the sorted list.
+        shard: (i, n): take the subjects at positions i, i + n, ... of the sorted list.
         workers: processes on this machine (local), or CPUs of a local Ray cluster.
-        executor: ``local`` (in process, or a spawn pool when workers > 1) or ``ray``.
-        address: a Ray cluster to join (``ray.init(address=...)``); None starts a local one.
+        executor: 'local' (in process, or a spawn pool when workers > 1) or 'ray'.
+        address: a Ray cluster to join (ray.init(address=...)); None starts a local one.
         resume: skip subjects whose samples file matches this config.
         progress: show a progress bar over subjects.
     """
