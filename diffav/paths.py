@@ -9,6 +9,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from diffav.errors import MissingDependencyError
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -26,7 +28,5 @@ def anny_data_dir() -> Path:
 
     spec = importlib.util.find_spec("anny")
     if spec is None or spec.origin is None:
-        from diffav.errors import MissingDependencyError
-
         raise MissingDependencyError("the default body needs the 'anny' package: pip install anny")
     return Path(spec.origin).parent / "data"

@@ -9,7 +9,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from diffav.body.posing import PoseBuilder
 from diffav.errors import InputError
+from diffav.io.jsonfile import read_json
 
 # Frames of a reposing film (and of the procedural walk).
 REPOSE_FRAMES = 16
@@ -79,7 +81,6 @@ def load_pose_frames(path: str | Path, body, shape=None) -> np.ndarray:
     name of one of Anny's shipped poses (:func:`shipped_poses`). ``body`` None only checks the file."""
     poses = shipped_poses()
     path = poses.get(str(path), Path(path))
-    from diffav.io.jsonfile import read_json
 
     d = read_json(path, "pose", f" (or give a shipped pose: {', '.join(poses) or 'none found'}, or 'walk')")
     if isinstance(d, dict) and isinstance(d.get("bone_rotations"), dict):
@@ -108,8 +109,6 @@ def load_pose_frames(path: str | Path, body, shape=None) -> np.ndarray:
 def walk_cycle(body, base_pose: np.ndarray, frames: int = REPOSE_FRAMES) -> np.ndarray:
     """(N, J, 3) a procedural walk in place from ``base_pose`` (its global orientation kept):
     hips swing, knees bend on the forward swing, arms swing against the legs."""
-    from diffav.body.posing import PoseBuilder
-
     out = []
     for i in range(frames):
         ph = 2 * math.pi * i / frames

@@ -37,8 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
-from diffav.anim.pose import anny_mpfb_dir
+from diffav.anim.pose import anny_mpfb_dir, blender_euler_xyz, mpfb_pose
 from diffav.errors import InputError
+from diffav.io.jsonfile import read_json
 
 # Keyed bones that MPFB2 poses by rotation alone (the root is handled on its own).
 FK_BONES = ("spine01", "spine02", "spine03", "spine04", "spine05", "neck01", "head", "clavicle.L", "clavicle.R",
@@ -86,7 +87,6 @@ def read_walk_cycle(path: str | Path) -> WalkCycle:
     """Read an MPFB2 walk cycle JSON, or one of :func:`shipped_walk_cycles` by name."""
     shipped = shipped_walk_cycles()
     path = shipped.get(str(path), Path(path))
-    from diffav.io.jsonfile import read_json
 
     d = read_json(path, "walk cycle", f" (shipped: {', '.join(shipped) or 'none'})")
     anim = d.get("animation_data") if isinstance(d, dict) else None
@@ -364,8 +364,6 @@ def walk_cycle_frames(body, frames: int = 16, shape=None, base_pose=None, cycle:
     make its travel over a cycle point straight forward; what is left (the knee targets travel
     2 cm further than the root) is taken off evenly over the cycle, so the loop closes.
     """
-    from diffav.anim.pose import blender_euler_xyz, mpfb_pose
-
     if arm_parent not in ("spine01", "root"):
         raise ValueError(f"arm_parent must be 'spine01' or 'root', got {arm_parent!r}")
     if cycle is None:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import torch
 
 from diffav.core.keypoint_names import COCO17_NAMES  # noqa: F401  (re-exported; torch-free there, for the photo inputs)
+from diffav.uv import part_map, rasterize_uv
 
 # Coarse body parts, DensePose-like but without its front/back split. 0 is background.
 PART_NAMES: tuple[str, ...] = (
@@ -100,8 +101,6 @@ class BodyModel(torch.nn.Module):
 
     def uv_part_map(self, resolution: int | tuple[int, int]):
         """(H, W) int64 body-part region map in UV, 0 outside the layout (see :data:`PART_NAMES`)."""
-        from diffav.uv import part_map, rasterize_uv
-
         raster = rasterize_uv(self.uv.cpu().numpy(), self.uv_faces.cpu().numpy(), resolution)
         return part_map(raster, self.face_part_labels().cpu().numpy())
 

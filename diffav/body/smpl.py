@@ -25,7 +25,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from diffav.body.base import COCO17_NAMES, PART_NAMES, BodyModel, BodyOutput, batch_size_of
+from diffav.body.base import (
+    COCO17_NAMES,
+    PART_NAMES,
+    BodyModel,
+    BodyOutput,
+    batch_size_of,
+)
 from diffav.errors import InputError, require
 
 NUM_JOINTS = 24

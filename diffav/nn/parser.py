@@ -20,6 +20,8 @@ import torch
 from torch import nn
 
 from diffav.errors import InputError
+from diffav.io.atomic import atomic_path
+from diffav.io.weights import read_weights
 
 FORMAT = "diffav-garment-parser-1"
 CROP = 128
@@ -126,8 +128,6 @@ class GarmentParser:
         Raises:
             InputError: missing, truncated or corrupt file, or not a diffav garment parser.
         """
-        from diffav.io.weights import read_weights
-
         sd, md = read_weights(path, FORMAT, "garment parser", missing="garment parser weights")
         path = Path(path)
         try:
@@ -142,8 +142,6 @@ class GarmentParser:
     def save(self, path: str | Path, meta: dict | None = None) -> Path:
         """Write the weights (half precision) and configuration atomically."""
         from safetensors.torch import save_file
-
-        from diffav.io.atomic import atomic_path
 
         sd = {k: v.detach().half().contiguous().cpu() if v.is_floating_point() else v.contiguous().cpu()
               for k, v in self.net.state_dict().items()}

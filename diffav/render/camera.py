@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from diffav.errors import InputError
+from diffav.io.jsonfile import read_json
 
 
 @dataclass
@@ -119,8 +120,6 @@ class Camera:
     @staticmethod
     def load(path: str | Path) -> "Camera":
         """Read a camera JSON written by :meth:`to_dict` (OpenCV convention)."""
-        from diffav.io.jsonfile import read_json
-
         return Camera.from_dict(read_json(path, "camera"), str(path))
 
 
@@ -271,8 +270,6 @@ def _safe_name(name: str) -> bool:
 def load_user_cameras(path: str | Path, width: int) -> list:
     """The cameras of a camera JSON (one camera or a list), scaled to ``width`` pixels wide with
     their aspect ratio kept (all to the first camera's size), named for their view files."""
-    from diffav.io.jsonfile import read_json
-
     path = Path(path)
     data = read_json(path, "camera")
     items = data if isinstance(data, list) else [data]

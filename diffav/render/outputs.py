@@ -9,10 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
+from diffav.errors import require
 from diffav.io.atomic import atomic_path, write_json
 from diffav.io.images import linear_to_srgb8, to_half, to_uint8, write_exr, write_png
 from diffav.render.camera import Camera
-from diffav.render.passes import RGBPass, SurfacePasses
+from diffav.render.passes import PASSES, RGBPass, SurfacePasses
 
 
 @functools.lru_cache(maxsize=1)
@@ -104,8 +105,6 @@ def view_paths(out_dir: Path, name: str) -> dict[str, Path]:
 def preview_key(passes: tuple[str, ...]) -> str:
     """The pass whose preview stands for the view in contact sheets and animations: rgb when
     rendered, else the first requested pass in :data:`PASSES` order (as :func:`previews` does)."""
-    from diffav.render.passes import PASSES
-
     return next(p for p in PASSES if p in passes)
 
 
@@ -219,8 +218,6 @@ def write_animation(path: Path, frames: list[np.ndarray], fps: int = 12, gif_max
         raise ValueError(f"write_animation: frames differ in size: {sorted({f.shape for f in frames})}")
     suffix = path.suffix.lower()
     if suffix == ".mp4":
-        from diffav.errors import require
-
         require("imageio_ffmpeg", "video", "MP4 output", "imageio-ffmpeg")
         import imageio.v2 as iio2
 

@@ -16,6 +16,7 @@ import numpy as np
 from diffav import paths
 from diffav.core.mesh import RenderMesh
 from diffav.errors import InputError
+from diffav.io.images import read_image, srgb_to_linear
 from diffav.render.backend import ensure_backend
 from diffav.render.camera import Camera
 
@@ -83,7 +84,6 @@ def background_image(background, width: int, height: int) -> np.ndarray:
             y = np.linspace(0, 1, height, dtype=np.float32)[:, None, None]
             top, bottom = np.array([0.55, 0.62, 0.72], np.float32), np.array([0.25, 0.22, 0.2], np.float32)
             return np.broadcast_to(top * (1 - y) + bottom * y, (height, width, 3)).copy()
-        from diffav.io.images import read_image, srgb_to_linear
 
         img = read_image(background)
         import cv2

@@ -8,6 +8,7 @@ import numpy as np
 
 from diffav.core.labels import GARMENT_LABELS
 from diffav.io.images import srgb_to_linear
+from diffav.uv import dilate_map, part_map, rasterize_uv
 
 _UPPER_PARTS = ("torso", "upper_arm_l", "upper_arm_r")
 _LOWER_PARTS = ("upper_leg_l", "upper_leg_r", "lower_leg_l", "lower_leg_r")
@@ -24,8 +25,6 @@ def procedural_body_texture(body, resolution: int = 1024, seed: int = 0) -> tupl
     Returns:
         texture (H, W, 3) float32 linear RGB, and labels (H, W) int32 into :data:`GARMENT_LABELS`.
     """
-    from diffav.uv import dilate_map, part_map, rasterize_uv
-
     rng = np.random.default_rng(seed)
     raster = rasterize_uv(body.uv.cpu().numpy(), body.uv_faces.cpu().numpy(), resolution)
     labels = part_map(raster, garment_face_labels(body)).astype(np.int32)
