@@ -109,11 +109,16 @@ class FitConfig:
             as :data:`~diffav.photo.prior.FOCAL_PRIOR`.
         height_prior: (mean, std) of the body's standing height, metres, a Gaussian on
             :class:`~diffav.fit.skinning.StandingHeight` beside the phenotype prior; None: none.
+            The fits had come out short (seed 31, 6 photos: -3.7 % on average at 50 mm), the
+            phenotypes' gender left at its middle; with it and 42 mm, +0.3 % (BENCHMARKS.md).
         world_weight: weight of MediaPipe's 3D world landmarks (``fit_body(world_landmarks=...)``):
             the directions of the limbs, the shoulders, the hips and the spine in the camera's
             frame against theirs (:func:`~diffav.fit.terms.direction_energy`, scale-free), in
             the keypoint term's units per segment; 0: off. world_sigma: its robust scale (unit
-            vector difference).
+            vector difference). Off: on the validation seed 31 (6 photos as a user, bench_photo
+            --geometry) weight 1 moved the unseen views' silhouette IoU at 90/135/180/225/270
+            degrees by -0.003/-0.012/+0.003/+0.009/+0.018 and PA-MPJPE 26.3 -> 25.3 mm, the
+            photo's own view -0.1 %; weight 3 lost 0.6 % in the photo's own view and nothing gained.
         interior_weight: weight of the joints' distance outside the person mask
             (:class:`~diffav.fit.terms.MaskInterior`), each joint by one minus its keypoint's
             confidence, in the keypoint term's units (0: off); in the body and silhouette stages.
