@@ -15,7 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from diffav.core.mesh import body_render_mesh
 from diffav.errors import InputError
+from diffav.io.images import srgb_to_linear, to_uint8
+from diffav.uv import dilate_map, rasterize_uv
+from diffav.uv.displacement import decode_displacement
 
 # Gutter texels filled around the UV islands before upsampling or decoding (texels at R).
 GUTTER = 4
@@ -53,8 +57,6 @@ class Avatar:
     @property
     def texture8(self) -> np.ndarray:
         """(T, T, 3) uint8 sRGB texture, as written to PNG and GLB."""
-        from diffav.io.images import to_uint8
-
         return to_uint8(self.texture)
 
 
@@ -70,8 +72,6 @@ def _hwc(x, channels: int, what: str) -> np.ndarray:
 
 def layout_mask(body, resolution: int) -> np.ndarray:
     """(R, R) bool texels covered by the body's UV layout."""
-    from diffav.uv import rasterize_uv
-
     return np.asarray(rasterize_uv(body.uv.cpu().numpy(), body.uv_faces.cpu().numpy(), resolution).mask)
 
 
@@ -89,8 +89,6 @@ def upsample_texture(texture, size: int, layout: np.ndarray | None = None, gutte
         (T, T, 3) float32 in [0, 1].
     """
     import cv2
-
-    from diffav.uv import dilate_map
 
     tex = _hwc(texture, 3, "texture")
     if layout is not None:
@@ -129,9 +127,6 @@ def assemble_avatar(body, completion, shape=None, pose=None, texture_size: int =
     map carries over to any shape of the same topology) and added in the rest pose, so the
     clothing deforms with the pose like the skin under it.
     """
-    from diffav.uv import dilate_map
-    from diffav.uv.displacement import decode_displacement
-
     disp = _hwc(completion.displacement, 3, "displacement")
     r = disp.shape[0]
     tex = _hwc(completion.texture, 3, "texture")
@@ -176,9 +171,6 @@ def avatar_render_mesh(avatar: Avatar, name: str = "avatar"):
     Returns:
         (:class:`~diffav.core.mesh.RenderMesh`, :class:`~diffav.core.mesh.SeamSplit`).
     """
-    from diffav.core.mesh import body_render_mesh
-    from diffav.io.images import srgb_to_linear
-
     return body_render_mesh(
         avatar.vertices, avatar.faces, avatar.uv, avatar.uv_faces,
         texture=srgb_to_linear(avatar.texture).astype(np.float32),

@@ -23,7 +23,25 @@ from pathlib import Path
 import numpy as np
 
 from diffav.avatar.assemble import Avatar
+from diffav.avatar.gltf import (
+    ARRAY_BUFFER,
+    CLAMP_TO_EDGE,
+    ELEMENT_ARRAY_BUFFER,
+    LINEAR,
+    LINEAR_MIPMAP_LINEAR,
+    GLBBuilder,
+)
+from diffav.avatar.skin import (
+    anny_skeleton,
+    four_weights,
+    joint_worlds,
+    local_transforms,
+    vertex_normals,
+)
+from diffav.body import default_body
+from diffav.core.mesh import split_uv_seams
 from diffav.errors import InputError
+from diffav.io.atomic import write_bytes
 from diffav.io.mesh import write_obj
 
 
@@ -72,16 +90,6 @@ def _png(image: np.ndarray) -> bytes:
 
 def _add_mesh(g, avatar: Avatar, body, name: str) -> int:
     """The skinned, textured mesh primitive of ``avatar`` (bind pose: the clothed rest mesh)."""
-    from diffav.avatar.gltf import (
-        ARRAY_BUFFER,
-        CLAMP_TO_EDGE,
-        ELEMENT_ARRAY_BUFFER,
-        LINEAR,
-        LINEAR_MIPMAP_LINEAR,
-    )
-    from diffav.avatar.skin import four_weights, vertex_normals
-    from diffav.core.mesh import split_uv_seams
-
     m = body._anny
     split = split_uv_seams(avatar.faces, avatar.uv_faces)
     vi = split.vertex_index
@@ -154,12 +162,7 @@ def glb_bytes(avatar: Avatar, name: str = "avatar", body=None, clips=(), rest_po
     Raises:
         InputError: an avatar not on the body's topology, or a bad clip.
     """
-    from diffav.avatar.gltf import GLBBuilder
-    from diffav.avatar.skin import anny_skeleton, joint_worlds, local_transforms
-
     if body is None:
-        from diffav.body import default_body
-
         body = default_body()
     if avatar.rest_vertices.shape != (body.num_vertices, 3):
         raise InputError(f"avatar has {avatar.rest_vertices.shape[0]} vertices; the body rig has {body.num_vertices}")
@@ -201,8 +204,6 @@ def glb_bytes(avatar: Avatar, name: str = "avatar", body=None, clips=(), rest_po
 
 def export_glb(avatar: Avatar, path: str | Path, body=None, clips=(), rest_pose: bool = False) -> Path:
     """Write the avatar to ``path`` (.glb) atomically (see :func:`glb_bytes` for the arguments)."""
-    from diffav.io.atomic import write_bytes
-
     return write_bytes(path, glb_bytes(avatar, Path(path).stem or "avatar", body, clips, rest_pose))
 
 

@@ -16,6 +16,14 @@ import numpy as np
 
 from diffav.core import metrics
 from diffav.errors import InputError
+from diffav.io.images import linear_to_srgb
+from diffav.render.lighting import (
+    apply_appearance,
+    background_image,
+    neutral_appearance,
+)
+from diffav.render.passes import render_surface
+from diffav.render.scene import RenderScene, RenderSettings, load_preset
 
 # Mean absolute sRGB error that saturates the heatmap's colour scale.
 HEATMAP_MAX = 0.25
@@ -95,8 +103,6 @@ class View:
     @property
     def srgb(self) -> np.ndarray:
         """(H, W, 3) float32 sRGB in [0, 1]."""
-        from diffav.io.images import linear_to_srgb
-
         return linear_to_srgb(self.rgb).astype(np.float32)
 
 
@@ -111,9 +117,6 @@ class LitScene:
 def lit_scene(meshes, camera, appearance=None, spp: int = 16) -> LitScene:
     """A :class:`~diffav.render.scene.RenderScene` under an appearance (lights, ambient and
     background of :mod:`diffav.render.lighting`; None: the studio preset's own)."""
-    from diffav.render.lighting import apply_appearance, neutral_appearance
-    from diffav.render.scene import RenderScene, RenderSettings, load_preset
-
     base = load_preset("studio")
     app = appearance if appearance is not None else neutral_appearance(base)
     rs = RenderScene(meshes, camera, copy.deepcopy(base), RenderSettings(spp=int(spp)))
@@ -125,9 +128,6 @@ def lit_scene(meshes, camera, appearance=None, spp: int = 16) -> LitScene:
 def render_view(lit: LitScene, camera, spp: int, seed: int = 0) -> View:
     """Path trace ``camera`` in a :func:`lit_scene`, composited over its appearance's
     background, with the exact surface mask."""
-    from diffav.render.lighting import background_image
-    from diffav.render.passes import render_surface
-
     rs = lit.scene
     rs.set_camera(camera)
     img = np.array(rs.mi.render(rs.scene, spp=int(spp), seed=int(seed)), dtype=np.float32)

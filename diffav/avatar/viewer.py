@@ -17,7 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
+from diffav.avatar.gltf import read_glb
+from diffav.core.labels import GARMENT_LABELS
 from diffav.errors import InputError
+from diffav.io.atomic import write_bytes
+from diffav.io.images import read_label_map
+from diffav.paths import PACKAGE_DIR
 
 _PAGE = """<!DOCTYPE html>
 <html lang="en">
@@ -53,8 +58,6 @@ _PAGE = """<!DOCTYPE html>
 
 def viewer_script() -> str:
     """The vendored viewer bundle (three.js and the page's code), as text."""
-    from diffav.paths import PACKAGE_DIR
-
     path = PACKAGE_DIR / "assets" / "viewer" / "viewer.js"
     try:
         return path.read_text(encoding="utf-8")
@@ -68,7 +71,6 @@ def segmentation_png(labels: np.ndarray) -> bytes:
     import cv2
     from scipy.ndimage import distance_transform_edt
 
-    from diffav.core.labels import GARMENT_LABELS
     from diffav.uv.parts import label_colors
 
     lab = np.asarray(labels)
@@ -103,11 +105,6 @@ def write_viewer(folder: str | Path, out: str | Path | None = None) -> Path:
         InputError: no such folder, no ``avatar.glb``, a file that is not a glTF binary, or a
             segmentation with labels outside the garment labels.
     """
-    from diffav.avatar.gltf import read_glb
-    from diffav.core.labels import GARMENT_LABELS
-    from diffav.io.atomic import write_bytes
-    from diffav.io.images import read_label_map
-
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"{folder}: avatar folder not found")

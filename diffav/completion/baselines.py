@@ -28,7 +28,11 @@ import numpy as np
 from diffav.completion.context import UVContext
 from diffav.completion.methods import BASELINE_COMPLETIONS
 from diffav.completion.prior import NO_EVIDENCE_GREY, structural_prior
+from diffav.completion.stages import colors_to_labels
 from diffav.errors import InputError
+from diffav.io.atomic import atomic_path
+from diffav.uv.mirror import mirror_fill
+from diffav.uv.raster import nearest_valid
 
 # The label an unseen texel gets when no label was seen: skin covers most bodies' extremities.
 NO_EVIDENCE_LABEL = 1
@@ -115,8 +119,6 @@ def telea_fill_labels(labels, visible, ctx: UVContext, radius: int = 3) -> np.nd
     """
     import torch
 
-    from diffav.completion.stages import colors_to_labels
-
     lab = _labels(labels)
     seen = seen_texels(visible, ctx.layout, lab)
     colors = ctx.palette[lab].transpose(2, 0, 1)
@@ -132,8 +134,6 @@ def telea_fill_labels(labels, visible, ctx: UVContext, radius: int = 3) -> np.nd
 def _nearest_fill(values: np.ndarray, have: np.ndarray, layout: np.ndarray) -> np.ndarray:
     """Copy into every layout texel without a value the value of the nearest texel (in UV) that
     has one. values (C, R, R), have (R, R) bool. Copying (not blending) keeps labels labels."""
-    from diffav.uv.raster import nearest_valid
-
     source, _ = nearest_valid(have, None)
     todo = layout & ~have
     flat = values.reshape(values.shape[0], -1)
@@ -151,8 +151,6 @@ def mirror_fill_texture(texture, visible, ctx: UVContext, max_distance: float = 
     texture (3, R, R) in [0, 1], visible (R, R) -> (3, R, R) float32; seen texels unchanged,
     texels off the layout as given.
     """
-    from diffav.uv.mirror import mirror_fill
-
     tex = _texture(texture)
     seen = seen_texels(visible, ctx.layout)
     if not seen.any():
@@ -169,8 +167,6 @@ def mirror_fill_texture(texture, visible, ctx: UVContext, max_distance: float = 
 def mirror_fill_labels(labels, visible, ctx: UVContext, max_distance: float = 0.04) -> np.ndarray:
     """:func:`mirror_fill_texture` for labels: (R, R) int, visible (R, R) -> (R, R) int64,
     background off the layout."""
-    from diffav.uv.mirror import mirror_fill
-
     lab = _labels(labels)
     seen = seen_texels(visible, ctx.layout, lab)
     if not seen.any():
@@ -350,8 +346,6 @@ class MeanDisplacement:
 
     def save(self, path: str | Path) -> Path:
         """Write an .npz atomically (no pickled objects)."""
-        from diffav.io.atomic import atomic_path
-
         # a file object, so numpy does not append .npz to the temporary name
         with atomic_path(path) as tmp, open(tmp, "wb") as f:
             np.savez_compressed(

@@ -9,9 +9,12 @@ from functools import lru_cache
 import numpy as np
 import torch
 
+from diffav.body import default_body
 from diffav.core.labels import GARMENT_LABELS
+from diffav.uv import part_map, rasterize_uv
 from diffav.uv.mirror import MirrorMaps, reflection_maps
 from diffav.uv.parts import label_colors
+from diffav.uv.raster import nearest_valid
 
 
 @dataclass(frozen=True)
@@ -39,7 +42,6 @@ class UVContext:
         """:attr:`nearest`, computed from the layout when the context was built without it."""
         if self.nearest is not None:
             return self.nearest
-        from diffav.uv.raster import nearest_valid
 
         return nearest_valid(self.layout, None)[0].reshape(-1)
 
@@ -61,9 +63,6 @@ class UVContext:
 
 def make_context(vertices, faces, uv, uv_faces, face_parts, resolution: int, labels=GARMENT_LABELS) -> UVContext:
     """A context for any body: rest vertices (V, 3), faces (F, 3), uv (U, 2), uv_faces (F, 3), face_parts (F,)."""
-    from diffav.uv import part_map, rasterize_uv
-    from diffav.uv.raster import nearest_valid
-
     raster = rasterize_uv(np.asarray(uv), np.asarray(uv_faces), resolution)
     mirror = reflection_maps(vertices, faces, uv, uv_faces, resolution, face_parts)
     return UVContext(
@@ -81,8 +80,6 @@ def make_context(vertices, faces, uv, uv_faces, face_parts, resolution: int, lab
 def body_context(resolution: int) -> UVContext:
     """The default body's (Anny's) context at ``resolution``; cached, built in about 0.4 s at 128²
     once the body is loaded."""
-    from diffav.body import default_body
-
     body = default_body()
     with torch.no_grad():
         rest = body().rest_vertices[0]

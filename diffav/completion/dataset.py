@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from diffav.errors import InputError
+from diffav.io.images import read_exr, read_image, read_label_map
 from diffav.io.manifest import read_lines
 
 
@@ -47,8 +48,6 @@ class CompletionDataset(torch.utils.data.Dataset):
         return self.keys is None or key in self.keys
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        from diffav.io.images import read_exr, read_image, read_label_map
-
         s = self.samples[index]
         f = s["files"]
         item = {}

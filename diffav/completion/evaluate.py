@@ -21,7 +21,12 @@ import torch
 from diffav.completion import baselines as bl
 from diffav.completion import metrics as mt
 from diffav.completion.context import UVContext
+from diffav.completion.dataset import CompletionDataset
+from diffav.completion.model import Completer
+from diffav.completion.stages import decode_output, displacement_input
 from diffav.errors import InputError
+from diffav.io.images import write_png
+from diffav.io.manifest import MANIFEST
 
 log = logging.getLogger(__name__)
 
@@ -40,9 +45,6 @@ def open_dataset(data_dir: str | Path, what: str = "dataset"):
     Raises:
         InputError: no such folder, no manifest, no samples, or samples without ground truth.
     """
-    from diffav.completion.dataset import CompletionDataset
-    from diffav.io.manifest import MANIFEST
-
     data_dir = Path(data_dir)
     if not data_dir.is_dir():
         raise InputError(f"{data_dir}: {what} folder not found")
@@ -109,8 +111,6 @@ def complete_all(item: dict, completer, ctx: UVContext, mean_disp: bl.MeanDispla
     """Every method's completion of one sample: ({"texture": {method: (3, R, R)}, "segmentation":
     {method: (R, R)}, "displacement": {"gt_segmentation" | "end_to_end": {method: (3, R, R)}}},
     {method: seconds}); the model's seconds are its three stages together."""
-    from diffav.completion.stages import decode_output, displacement_input
-
     tex, vis = item["partial_texture"], item["visibility"]
     seg, gt_seg = item["partial_segmentation"], item["gt_segmentation"]
     out, seconds = _timed(completer.complete_batch, tex[None], vis[None], seg[None])
@@ -252,8 +252,6 @@ def evaluate_completion(
     """
     from tqdm import tqdm
 
-    from diffav.completion.model import Completer
-
     if max_samples is not None and max_samples < 1:
         raise InputError(f"--max-samples must be >= 1, got {max_samples}")
     ds = open_dataset(data_dir)
@@ -318,8 +316,6 @@ def evaluate_completion(
     }
     result["notes"] = notes
     if sheet_path is not None and sheet:
-        from diffav.io.images import write_png
-
         Path(sheet_path).parent.mkdir(parents=True, exist_ok=True)
         write_png(sheet_path, contact_sheet(sheet, ctx))
         result["contact_sheet"] = str(sheet_path)

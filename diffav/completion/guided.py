@@ -80,9 +80,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from diffav.body.base import PART_NAMES
 from diffav.completion.context import UVContext
+from diffav.completion.prior import body_texel_positions, structural_prior
+from diffav.completion.prior_texture import load_prior_model, prior_network_texture
 from diffav.core.colour import lab_to_srgb_np, srgb_to_lab_np
 from diffav.core.labels import GARMENT_LABELS
+from diffav.io.images import linear_to_srgb, srgb_to_linear
+from diffav.uv.mirror import REFLECTIONS
 
 # guided's own measure of a garment's chroma spread (the percentile of its texels' a*, b* distance
 # to a centre, floored): the same numbers as the consistency score's today, but its own, so that
@@ -193,8 +198,6 @@ LONG_RULES = (("lower_arm_l", "hand_l", "upper_arm_l", "upper"), ("lower_arm_r",
 
 def _mirror_any(seen_labelled: np.ndarray, mirror, max_distance: float, reflections=None) -> np.ndarray:
     """(R * R,) flat index of each texel's first seen 3D mirror (any label), -1 where none."""
-    from diffav.uv.mirror import REFLECTIONS
-
     seen_f = seen_labelled.reshape(-1)
     src = np.full(seen_f.size, -1, np.int64)
     for k, name in enumerate(REFLECTIONS):
@@ -223,8 +226,6 @@ def relabel_limb_skin(partial_labels, partial_texture, seen, ctx: UVContext, min
     On ryota.png the parser calls 132 grey hoodie texels of the torso (the hood's collar) and 60 of
     the hands (cuffs) skin: left so, they made the seen skin's median grey and every score of the
     skin meaningless."""
-    from diffav.body.base import PART_NAMES
-
     lab = np.asarray(partial_labels).astype(np.int64).copy()
     have = np.asarray(seen, bool) & ctx.layout & (lab > 0)
     colours = srgb_to_lab_np(np.clip(np.asarray(partial_texture, np.float64), 0, 1))
@@ -271,8 +272,6 @@ def guided_labels(network_labels, partial_labels, seen, ctx: UVContext, cfg: Gui
     Returns:
         (R, R) int64, background off the layout, never background on it.
     """
-    from diffav.body.base import PART_NAMES
-
     layout = ctx.layout
     lab = np.where(layout, np.asarray(network_labels), 0).astype(np.int64)
     plab = np.asarray(partial_labels).astype(np.int64)
@@ -296,8 +295,6 @@ def guided_labels(network_labels, partial_labels, seen, ctx: UVContext, cfg: Gui
 
     # 3. long sleeves / trousers reaching the wrist / ankle
     if positions is None:
-        from diffav.completion.prior import body_texel_positions
-
         positions = body_texel_positions(ctx.resolution)
     pos = np.asarray(positions, np.float64)
     skin = GARMENT_LABELS.index("skin")
@@ -386,8 +383,6 @@ def copy_sources(partial_lab, seen, labels, ctx: UVContext, cfg: GuideConfig, po
     positions (R, R, 3) rest-pose texel points (None: the default body's)."""
     from scipy import ndimage
 
-    from diffav.body.base import PART_NAMES
-
     seen = np.asarray(seen, bool) & ctx.layout
     seg = np.asarray(labels)
     keep = seen.copy()
@@ -404,8 +399,6 @@ def copy_sources(partial_lab, seen, labels, ctx: UVContext, cfg: GuideConfig, po
     torso = up & (ctx.parts == PART_NAMES.index("torso"))
     if up.sum() >= cfg.min_seen and torso.sum() >= cfg.min_seen:
         if positions is None:
-            from diffav.completion.prior import body_texel_positions
-
             positions = body_texel_positions(ctx.resolution)
         x = positions[..., 0]
         width = float(np.subtract(*np.percentile(x[torso], [98, 2])))
@@ -454,16 +447,12 @@ def hair_from_top_of_head(labels, seen, ctx: UVContext, cfg: GuideConfig, positi
     :attr:`GuideConfig.top_of_head` percent of the head, rest pose) count as hair, whatever their
     label: the back of the head then takes the colour the photo shows on top of it (skin on a
     bald head), never the face's. Otherwise the labels as given."""
-    from diffav.body.base import PART_NAMES
-
     hair = GARMENT_LABELS.index("hair")
     seg = np.asarray(labels)
     seen = np.asarray(seen, bool) & ctx.layout
     if (seen & (seg == hair)).sum() >= cfg.min_seen or not (ctx.layout & ~seen & (seg == hair)).any():
         return seg
     if positions is None:
-        from diffav.completion.prior import body_texel_positions
-
         positions = body_texel_positions(ctx.resolution)
     head = ctx.layout & (ctx.parts == PART_NAMES.index("head"))
     y = positions[..., 1]
@@ -498,8 +487,6 @@ def guided_texture(network_texture, partial_texture, seen, labels, ctx: UVContex
         (R, R, 3) float32 in [0, 1]: seen layout texels the photo's, unseen ones guided, off the
         layout the network's.
     """
-    from diffav.completion.prior import structural_prior
-
     net = np.clip(np.asarray(network_texture, np.float32), 0, 1)
     part = np.clip(np.asarray(partial_texture, np.float32), 0, 1)
     seen = np.asarray(seen, bool) & ctx.layout
@@ -560,8 +547,6 @@ def exposure_gain(network_texture, partial_texture, seen, layout, limits: tuple[
     (not per garment) corrects the exposure and white balance and leaves the garments' own colours
     to the photo. network_texture, partial_texture (R, R, 3) sRGB; seen, layout (R, R) bool.
     """
-    from diffav.io.images import srgb_to_linear
-
     on = np.asarray(seen, bool) & np.asarray(layout, bool)
     net = srgb_to_linear(np.clip(np.asarray(network_texture, np.float64), 0, 1))[on]
     pho = srgb_to_linear(np.clip(np.asarray(partial_texture, np.float64), 0, 1))[on]
@@ -582,8 +567,6 @@ def label_gains(network_texture, partial_texture, seen, labels, layout, num_labe
     unseen texels to that of the photo on its seen ones (where the network invents, it is furthest
     from the photo's light). ``pooled``: pairs of label names (a, b) that share a's gain, computed
     over both (skin and face are one material). labels (R, R) int; the rest as :func:`exposure_gain`."""
-    from diffav.io.images import srgb_to_linear
-
     seen = np.asarray(seen, bool) & np.asarray(layout, bool)
     lab = np.asarray(labels)
     table = np.tile(exposure_gain(network_texture, partial_texture, seen, layout, limits, grey=True), (num_labels, 1))
@@ -607,8 +590,6 @@ def label_gains(network_texture, partial_texture, seen, labels, layout, num_labe
 
 def apply_gain(srgb, gain) -> np.ndarray:
     """(..., 3) sRGB in [0, 1] times a linear-RGB gain ((3,) or per texel (..., 3)), back in sRGB, clipped."""
-    from diffav.io.images import linear_to_srgb, srgb_to_linear
-
     return np.clip(linear_to_srgb(srgb_to_linear(np.clip(np.asarray(srgb, np.float32), 0, 1)) * np.asarray(gain, np.float32)), 0, 1).astype(np.float32)
 
 
@@ -654,8 +635,6 @@ def prior_network_completion(texture, labels, table, partial_texture, seen, ctx:
     ``folder`` (default: the shipped models), or at another UV resolution, the guided texture,
     labels and gains as given; ``model``: a loaded generator instead of the folder's.
     -> (texture (R, R, 3), labels (R, R), gains (L, 3))."""
-    from diffav.completion.prior_texture import load_prior_model, prior_network_texture
-
     model = model if model is not None else load_prior_model(folder)
     if model is None or model.uv_res != ctx.resolution:
         return texture, labels, table

@@ -36,6 +36,8 @@ from diffav.completion.stages import (
     texture_input,
 )
 from diffav.errors import InputError
+from diffav.io.atomic import atomic_path
+from diffav.io.weights import read_weights
 from diffav.nn.generator import GeneratorConfig, ResnetGenerator
 
 FORMAT = "diffav-completion-1"
@@ -59,8 +61,6 @@ class StageModel:
         """Write the generator to ``path`` (.safetensors) atomically."""
         from safetensors.torch import save_file
 
-        from diffav.io.atomic import atomic_path
-
         sd = {k: (v.half() if half and v.is_floating_point() else v).contiguous().cpu() for k, v in self.generator.state_dict().items()}
         md = {
             "format": FORMAT,
@@ -81,8 +81,6 @@ class StageModel:
             InputError: missing, truncated or corrupt file; not a diffav completion model; a
                 model of another stage; weights that do not fit the stored configuration.
         """
-        from diffav.io.weights import read_weights
-
         sd, md = read_weights(path, FORMAT, "completion model", missing="model file")
         path = Path(path)
         got = md.get("stage")

@@ -33,7 +33,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from diffav.uv.mirror import REFLECTIONS, MirrorMaps
+from diffav.body import default_body
+from diffav.uv.mirror import REFLECTIONS, MirrorMaps, texel_positions
 
 # The colour an unseen texel gets when nothing at all was seen (no evidence to spread).
 NO_EVIDENCE_GREY = 0.5
@@ -188,9 +189,6 @@ def body_texel_positions(resolution: int) -> np.ndarray:
     """(R, R, 3) float32 rest-pose surface point of each texel of the default body (Anny),
     metres, zero off the layout; cached. For :func:`structural_prior`'s ``positions``."""
     import torch
-
-    from diffav.body import default_body
-    from diffav.uv.mirror import texel_positions
 
     body = default_body()
     with torch.no_grad():

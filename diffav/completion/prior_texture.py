@@ -28,6 +28,7 @@ from diffav.completion.stages import (
     texture_prior_input,
 )
 from diffav.errors import InputError
+from diffav.io.atomic import atomic_path
 
 log = logging.getLogger("diffav.train")
 
@@ -104,8 +105,6 @@ def dataset_priors(data: dict[str, torch.Tensor], ctx: UVContext, manifest: Path
     the label source and the segmentation network's weights) -> (N, 3, R, R) float16."""
     from safetensors import safe_open
     from safetensors.torch import save_file
-
-    from diffav.io.atomic import atomic_path
 
     key = _manifest_key(Path(manifest), segmentation)
     if cache is not None and Path(cache).is_file():

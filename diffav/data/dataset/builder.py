@@ -46,12 +46,14 @@ from diffav.data.dataset.files import (
 )
 from diffav.data.dataset.partial import coverage, partial_maps, splat_mask, texel_index
 from diffav.data.dataset.views import ViewPlan, view_plans
-from diffav.errors import DiffavError
+from diffav.errors import DiffavError, MissingDependencyError
+from diffav.io.atomic import remove_temporaries, write_json
 from diffav.io.manifest import (
     samples_path,
     subject_done,
     write_subject_samples,
 )
+from diffav.io.mesh import bounds
 from diffav.render.framing import framing
 from diffav.render.lighting import (
     apply_appearance,
@@ -59,6 +61,9 @@ from diffav.render.lighting import (
     neutral_appearance,
     random_appearance,
 )
+from diffav.render.passes import render_film, render_surface
+from diffav.render.scene import RenderScene, RenderSettings, load_preset
+from diffav.uv import dilate_map, part_map, rasterize_uv
 
 log = logging.getLogger(__name__)
 
@@ -84,9 +89,6 @@ class BodyUV:
 
 def body_uv_info(uv_res: int) -> BodyUV:
     """The default body's part map and layout mask. Falls back to none when Anny is missing."""
-    from diffav.errors import MissingDependencyError
-    from diffav.uv import dilate_map, part_map, rasterize_uv
-
     try:
         from diffav.body import default_body
 
@@ -137,10 +139,6 @@ def build_subject(task: SubjectTask, body_uv: BodyUV) -> SubjectResult:
 
 
 def _build_subject(task: SubjectTask, body_uv: BodyUV, t0: float) -> SubjectResult:
-    from diffav.io.atomic import remove_temporaries, write_json
-    from diffav.io.mesh import bounds
-    from diffav.render.scene import RenderScene, RenderSettings, load_preset
-
     cfg, subject = task.cfg, task.subject
     folder, out = Path(task.scans) / subject, Path(task.out)
     cfg_hash, in_hash = cfg.hash(), inputs.input_hash(folder)
@@ -218,8 +216,6 @@ def _build_subject(task: SubjectTask, body_uv: BodyUV, t0: float) -> SubjectResu
 
 def _render(rs, plan: ViewPlan, shading: str, app, scan, body_uv: BodyUV) -> tuple[np.ndarray, IUV]:
     """(rgb (H, W, 3) linear, composited over the view's background; the view's exact IUV)."""
-    from diffav.render.passes import render_film, render_surface
-
     img = render_film(rs, plan.spp, plan.seed)
     alpha = np.clip(img[..., 3], 0.0, 1.0)
     # Emitters are hidden, so colour is premultiplied by coverage: composite with the alpha.

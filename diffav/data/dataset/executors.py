@@ -15,8 +15,15 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from diffav.data.dataset.builder import BodyUV, SubjectResult, SubjectTask, build_subject
+from diffav.data.dataset.builder import (
+    BodyUV,
+    SubjectResult,
+    SubjectTask,
+    build_subject,
+)
 from diffav.data.dataset.config import RunOptions
+from diffav.errors import DiffavError, require
+from diffav.render.backend import current_backend, set_backend
 
 log = logging.getLogger(__name__)
 
@@ -25,8 +32,6 @@ _body_uv: BodyUV | None = None  # a pool worker's copy, sent once by the initial
 
 def setup_worker(threads: int | None = None) -> None:
     """Pick the Mitsuba backend in this process (once) and size Dr.Jit's thread pool."""
-    from diffav.render.backend import current_backend, set_backend
-
     if current_backend() is None:
         set_backend()
     if threads:
@@ -45,8 +50,6 @@ def check_not_bootstrapping() -> None:
     import multiprocessing as mp
 
     if getattr(mp.current_process(), "_inheriting", False):
-        from diffav.errors import DiffavError
-
         raise DiffavError(
             "a dataset build was started while a worker process imported the main script: "
             "put the script's code under `if __name__ == '__main__':` (workers use 'spawn')"
@@ -138,8 +141,6 @@ def _ray_task(task: SubjectTask, body_uv: BodyUV, threads: int, fn=build_subject
 def _run_ray(tasks: list[SubjectTask], body_uv: BodyUV, opts: RunOptions, fn=build_subject) -> Iterator[SubjectResult]:
     """One Ray task per subject (1 CPU each). Joins ``opts.address``, or starts a local cluster of
     ``opts.workers`` CPUs (shut down again afterwards)."""
-    from diffav.errors import require
-
     ray = require("ray", "ray", "--executor ray")
     started = not ray.is_initialized()
     if started:

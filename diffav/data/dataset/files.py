@@ -10,6 +10,18 @@ import numpy as np
 from diffav.data.dataset import inputs
 from diffav.data.dataset.corrupt import IUV
 from diffav.data.dataset.views import ViewPlan
+from diffav.io.atomic import write_bytes, write_json
+from diffav.io.images import (
+    linear_to_srgb8,
+    read_exr,
+    read_image,
+    read_label_map,
+    to_uint8,
+    write_exr,
+    write_png,
+)
+from diffav.render.outputs import as_rgb8, contact_sheet
+from diffav.uv import colorize_labels
 
 VIEW_FILES = {"rgb": "rgb.png", "mask": "mask.png", "iuv": "iuv.exr", "segmentation": "segmentation.png", "camera": "camera.json"}
 PARTIAL_FILES = {"partial_texture": "partial_texture.png", "partial_segmentation": "partial_segmentation.png",
@@ -27,9 +39,6 @@ def iuv_channels(iuv: IUV, depth: bool = True) -> dict:
 
 
 def write_view(vdir: Path, plan: ViewPlan, rgb: np.ndarray, iuv: IUV) -> None:
-    from diffav.io.atomic import write_json
-    from diffav.io.images import linear_to_srgb8, to_uint8, write_exr, write_png
-
     vdir.mkdir(parents=True, exist_ok=True)
     write_png(vdir / "rgb.png", linear_to_srgb8(rgb))
     write_png(vdir / "mask.png", to_uint8(iuv.mask.astype(np.float32)), rle=True)
@@ -39,8 +48,6 @@ def write_view(vdir: Path, plan: ViewPlan, rgb: np.ndarray, iuv: IUV) -> None:
 
 
 def write_partial(vdir: Path, pm, corrupted: IUV | None) -> None:
-    from diffav.io.images import linear_to_srgb8, to_uint8, write_exr, write_png
-
     vdir.mkdir(parents=True, exist_ok=True)
     write_png(vdir / "partial_texture.png", linear_to_srgb8(pm.texture))
     write_png(vdir / "partial_segmentation.png", pm.segmentation.astype(np.uint8), rle=True)
@@ -53,9 +60,6 @@ def copy_gt(gt: dict[str, Path], folder: Path, dest: Path, uv_res: int, out: Pat
     """Copy the ground-truth maps into the dataset, resampled to uv_res when they differ
     (texture: area filter, labels: nearest, displacement: bilinear). Returns relative paths by kind."""
     import cv2
-
-    from diffav.io.atomic import write_bytes
-    from diffav.io.images import read_exr, read_image, read_label_map, write_exr, write_png
 
     if not gt:
         return {}
@@ -80,8 +84,6 @@ def copy_gt(gt: dict[str, Path], folder: Path, dest: Path, uv_res: int, out: Pat
 
 def copy_metadata(folder: Path, dest: Path, out: Path) -> dict[str, str]:
     """Copy params.json (and registration.npz when present) beside the subject's views."""
-    from diffav.io.atomic import write_bytes
-
     dest.mkdir(parents=True, exist_ok=True)
     rel = {}
     for kind, name in (("params", inputs.PARAMS), ("registration", inputs.REGISTRATION)):
@@ -92,8 +94,6 @@ def copy_metadata(folder: Path, dest: Path, out: Path) -> dict[str, str]:
 
 
 def colorize(labels: np.ndarray) -> np.ndarray:
-    from diffav.uv import colorize_labels
-
     return colorize_labels(np.asarray(labels, np.int64), 256)
 
 
@@ -101,9 +101,6 @@ def write_sheet(path: Path, sheet: dict, scan, uv_res: int) -> None:
     """Frontal views, their partial textures, orbit views, a few segmentation views, and the
     full texture and segmentation in UV; each group starts a new row."""
     import cv2
-
-    from diffav.io.images import linear_to_srgb8, read_image, write_png
-    from diffav.render.outputs import as_rgb8, contact_sheet
 
     def rgb8(img):
         return img if img.dtype == np.uint8 else linear_to_srgb8(img)

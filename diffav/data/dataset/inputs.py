@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from diffav.errors import InputError
+from diffav.io.images import read_exr, read_image, read_label_map
+from diffav.io.mesh import load_meshes
 
 log = logging.getLogger(__name__)
 
@@ -89,9 +91,6 @@ class Scan:
 
 def load_scan(folder: Path) -> Scan:
     """Load and check a subject folder. Raises InputError naming the bad file."""
-    from diffav.io.images import read_label_map
-    from diffav.io.mesh import load_meshes
-
     path = folder / SCAN
     meshes = load_meshes(path, name="scan")
     check_texture_reference(path)
@@ -152,8 +151,6 @@ def check_texture_reference(obj: Path) -> None:
 
 def check_gt(gt: dict[str, Path]) -> None:
     """Read the ground-truth maps once, so a corrupt one fails its subject with its name."""
-    from diffav.io.images import read_exr, read_image
-
     if "texture" in gt:
         read_image(gt["texture"])
     if "displacement" in gt:

@@ -56,7 +56,10 @@ import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from diffav.data.synth.config import PRESETS
 from diffav.errors import InputError
+from diffav.io.atomic import write_bytes
+from diffav.io.manifest import dumps, read_lines
 
 PRODUCT_VERSION = 1
 MANIFEST = "manifest.jsonl"
@@ -111,8 +114,6 @@ class ProductConfig:
 
     def validate(self) -> ProductConfig:
         """Raise InputError (one line, naming the option) for a bad value; return self."""
-        from diffav.data.synth.config import PRESETS
-
         for name in ("n", "uv_res", "texture_res", "width", "height", "spp"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
@@ -205,9 +206,6 @@ def assemble_manifest(out: Path, names: list[str], config_hash: str) -> tuple[in
     Returns:
         (lines written, names with no current sample, names rejected by the job).
     """
-    from diffav.io.atomic import write_bytes
-    from diffav.io.manifest import dumps
-
     lines, missing, rejected = [], [], []
     for name in sorted(names):
         rec = sample_record(out, name, config_hash)
@@ -228,8 +226,6 @@ def check_product_dataset(root: str | Path) -> list[dict]:
         InputError (one line): no such folder, no manifest, a corrupt line, or samples whose files
         are missing (how many, the first few, and how to finish the build).
     """
-    from diffav.io.manifest import read_lines
-
     root = Path(root)
     manifest = root / MANIFEST if root.is_dir() else root
     if not manifest.is_file():

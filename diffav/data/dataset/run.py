@@ -13,6 +13,8 @@ import numpy as np
 from diffav.data.dataset import inputs
 from diffav.data.dataset.builder import SubjectResult, SubjectTask, body_uv_info
 from diffav.data.dataset.config import BuildConfig, RunOptions
+from diffav.io.atomic import check_writable_dir, ensure_writable_dir, write_json
+from diffav.io.manifest import MANIFEST, assemble_manifest
 
 
 def build_dataset(scans: str | Path, out: str | Path, cfg: BuildConfig, opts: RunOptions) -> dict:
@@ -28,8 +30,6 @@ def build_dataset(scans: str | Path, out: str | Path, cfg: BuildConfig, opts: Ru
     from tqdm import tqdm
 
     from diffav.data.dataset.executors import check_not_bootstrapping, run_tasks
-    from diffav.io.atomic import check_writable_dir, ensure_writable_dir, write_json
-    from diffav.io.manifest import MANIFEST, assemble_manifest
 
     t0 = time.perf_counter()
     check_not_bootstrapping()

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from diffav.core.labels import GARMENT_LABELS
+from diffav.paths import anny_data_dir
 
 # Layers: what is outermost on a face. Each maps to one garment label.
 LAYERS: tuple[str, ...] = ("skin", "face", "hair", "shirt", "jacket", "lower", "shoes")
@@ -140,8 +141,6 @@ def anny_face_regions(uv: np.ndarray, uv_faces: np.ndarray) -> np.ndarray:
 def _face_regions(uv_bytes: bytes, uvf_bytes: bytes, nuv: int) -> np.ndarray:
     import yaml
     from PIL import Image
-
-    from diffav.paths import anny_data_dir
 
     uv = np.frombuffer(uv_bytes, np.float64).reshape(nuv, 2)
     uvf = np.frombuffer(uvf_bytes, np.int64).reshape(-1, 3)

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from diffav.body import default_body
+from diffav.body.anny_body import PHENOTYPES
 from diffav.data.synth.cases import apply_cases, case_streams, draw_flags
 from diffav.data.synth.config import SynthConfig, get_preset
 from diffav.data.synth.garments import (
@@ -33,6 +35,9 @@ from diffav.data.synth.subject import (
     sample_phenotype,
     sample_pose,
 )
+from diffav.data.synth.writer import subject_complete, write_subject
+from diffav.io.atomic import ensure_writable_dir
+from diffav.uv import DisplacementCodec, dilate_map, rasterize_uv
 
 # Gutter texels filled around UV islands in the textures, so bilinear lookups at island borders
 # (and the downsized gt_texture) don't read black.
@@ -92,8 +97,6 @@ def subject_rngs(seed: int, index: int) -> dict[str, np.random.Generator]:
 
 def texel_layers(geom: RestGeometry, outfit: dict, resolution: int):
     """(raster, surface points of the covered texels, their layers) at a map resolution."""
-    from diffav.uv import rasterize_uv
-
     raster = rasterize_uv(geom.uv, geom.uv_faces, resolution)
     sp = SurfacePoints.of_barycentric(geom, raster.face_index[raster.mask], raster.barycentric[raster.mask].astype(np.float64))
     return raster, sp, garment_layers(geom, outfit, sp)
@@ -109,9 +112,6 @@ def generate_subject(body, seed: int, index: int, cfg: SynthConfig, uv_res: int 
     """
     import cv2
     import torch
-
-    from diffav.body.anny_body import PHENOTYPES
-    from diffav.uv import DisplacementCodec, dilate_map
 
     rngs = subject_rngs(seed, index)
     phen = sample_phenotype(rngs["body"], cfg)
@@ -203,10 +203,6 @@ def generate_scans(
         {name: message}, "seconds", "seconds_per_subject"}.
     """
     from tqdm import tqdm
-
-    from diffav.body import default_body
-    from diffav.data.synth.writer import subject_complete, write_subject
-    from diffav.io.atomic import ensure_writable_dir
 
     cfg = get_preset(preset)
     t0 = time.perf_counter()

@@ -14,8 +14,10 @@ from diffav.data.synth.garments import (
     LAYERS,
     GarmentLayout,
     RestGeometry,
+    SurfacePoints,
     hairline,
     head_coordinates,
+    hood_mask,
     smoothstep,
 )
 from diffav.data.synth.patterns import fourier_noise
@@ -91,7 +93,6 @@ def clothing_offsets(geom: RestGeometry, layout: GarmentLayout, outfit: dict, cf
     hood = outfit.get("hood")
     if hood:
         # The hood's bulk: its thickness on the vertices round the faces it covers.
-        from diffav.data.synth.garments import SurfacePoints, hood_mask
 
         on = hood_mask(geom, SurfacePoints.of_faces(geom), hood).astype(np.float64)
         share = np.zeros(nv)

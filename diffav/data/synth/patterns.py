@@ -24,6 +24,7 @@ from diffav.data.synth.garments import (
     smoothstep,
     tie_mask,
 )
+from diffav.paths import anny_data_dir
 
 # Half-width and half-depth of the sections the "around" coordinate is measured on, metres
 # (Anny's average body; scaled with the shoulder width).
@@ -272,8 +273,6 @@ def paint_hood(hood: dict, geom: RestGeometry, sp: SurfacePoints, texel: float, 
 def _makehuman_mask(name: str, resolution: int) -> np.ndarray | None:
     """(H, W) float MakeHuman texture mask (lips, eyelids) in Anny's UV layout, or None."""
     import cv2
-
-    from diffav.paths import anny_data_dir
 
     path = anny_data_dir() / "mpfb2" / "textures" / f"mpfb_{name}.jpg"
     if not path.is_file():

@@ -22,6 +22,26 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from diffav.core.mesh import RenderMesh, body_render_mesh
+from diffav.io.images import linear_to_srgb8, srgb_to_linear
+from diffav.io.mesh import bounds
+from diffav.render.camera import RigConfig, orbit_camera
+from diffav.render.framing import FRONTAL_MARGIN, ORBIT_ELEVATION, framing
+from diffav.render.lighting import (
+    LUMA,
+    background_image,
+    kelvin_to_rgb,
+    random_appearance,
+)
+from diffav.render.passes import render_surface
+from diffav.render.scene import (
+    LightSpec,
+    RenderScene,
+    RenderSettings,
+    ScenePreset,
+    load_preset,
+)
+
 LIGHTS = ("studio", "outdoor", "indoor", "coloured", "hard")
 BACKDROPS = ("plain", "gradient", "noise", "blobs", "sky", "room")
 # Crop lines: fractions from the hip joints (0) to the knees (1) below them, or up the torso.
@@ -75,15 +95,10 @@ class SubjectPhoto:
 
 
 def _kelvin(rng, lo, hi) -> np.ndarray:
-    from diffav.render.lighting import kelvin_to_rgb
-
     return kelvin_to_rgb(float(rng.uniform(lo, hi)))
 
 
 def _hue(rng: np.random.Generator, sat=(0.6, 1.0)) -> np.ndarray:
-    from diffav.io.images import srgb_to_linear
-    from diffav.render.lighting import LUMA
-
     c = srgb_to_linear(np.array(colorsys.hsv_to_rgb(rng.random(), rng.uniform(*sat), 1.0)))
     return c / max(float(c @ LUMA), 1e-3)
 
@@ -91,9 +106,6 @@ def _hue(rng: np.random.Generator, sat=(0.6, 1.0)) -> np.ndarray:
 def light_preset(kind: str, rng: np.random.Generator):
     """(ScenePreset, info dict) for a light of :data:`LIGHTS`; positions follow the camera
     (OpenCV frame: x right, y down, z forward)."""
-    from diffav.render.lighting import random_appearance
-    from diffav.render.scene import LightSpec, ScenePreset, load_preset
-
     side = float(rng.choice([-1.0, 1.0]))
     info: dict = {"light": kind, "side": "left" if side < 0 else "right"}
     if kind == "studio":
@@ -137,9 +149,6 @@ def light_preset(kind: str, rng: np.random.Generator):
 
 def backdrop(kind: str, width: int, height: int, rng: np.random.Generator) -> np.ndarray:
     """(H, W, 3) float32 linear RGB backdrop of :data:`BACKDROPS`."""
-    from diffav.io.images import srgb_to_linear
-    from diffav.render.lighting import background_image
-
     if kind == "plain":
         hsv = (rng.random(), rng.uniform(0.0, 0.5), rng.uniform(0.15, 0.95))
         return background_image(("color", tuple(float(c) for c in srgb_to_linear(np.array(colorsys.hsv_to_rgb(*hsv))))), width, height)
@@ -173,9 +182,6 @@ def held_object_mesh(spec: dict, vertices: np.ndarray, hand: np.ndarray):
     book, a bottle: ``outfit["cases"]["held_object"]``) in front of the hand whose vertices are
     ``vertices[hand]`` (posed, world frame)."""
     import trimesh
-
-    from diffav.core.mesh import RenderMesh
-    from diffav.io.images import srgb_to_linear
 
     s = float(spec["size"])
     kind = spec["kind"]
@@ -219,9 +225,6 @@ def cropped_camera(vertices: np.ndarray, bottom_y: float, yaw: float, cfg: Photo
     """An orbit camera whose frame holds the subject from above its head down to ``bottom_y``,
     the image's bottom edge on that height at ``at`` ((x, z), metres: the hips' centre; None:
     the centre of the body above the cut), so the body below is cut off."""
-    from diffav.render.camera import RigConfig, orbit_camera
-    from diffav.render.framing import ORBIT_ELEVATION
-
     above = vertices[vertices[:, 1] > bottom_y]
     lo, hi = above.min(0), above.max(0)
     centre = (lo + hi) / 2
@@ -256,14 +259,6 @@ def subject_photo(subject, body, cfg: PhotoConfig, seed: int) -> SubjectPhoto:
         seed: draws the light, backdrop, yaw and the path tracer's samples.
     """
     import torch
-
-    from diffav.core.mesh import body_render_mesh
-    from diffav.io.images import linear_to_srgb8, srgb_to_linear
-    from diffav.io.mesh import bounds
-    from diffav.render.camera import orbit_camera
-    from diffav.render.framing import FRONTAL_MARGIN, ORBIT_ELEVATION, framing
-    from diffav.render.passes import render_surface
-    from diffav.render.scene import RenderScene, RenderSettings
 
     rng = np.random.default_rng(seed)
     lp = np.asarray(cfg.light_probs, np.float64)

@@ -7,16 +7,17 @@ import math
 
 import numpy as np
 
+from diffav.core.labels import GARMENT_LABELS
+from diffav.core.mesh import RenderMesh, split_uv_seams
+from diffav.io.images import linear_to_srgb8, srgb_to_linear
+from diffav.render.camera import RigConfig, orbit_camera
+from diffav.render.passes import render_rgb
+from diffav.render.scene import RenderScene, RenderSettings, load_preset
+
 
 def render_scan(scan, texture: np.ndarray, res: int = 256, spp: int = 16, yaws=(0.0, math.pi)) -> list[np.ndarray]:
     """(res, res, 3) uint8 sRGB renders of a :class:`ScanMesh` with its sRGB uint8 texture,
     one per camera yaw (0 is the front)."""
-    from diffav.core.mesh import RenderMesh, split_uv_seams
-    from diffav.io.images import linear_to_srgb8, srgb_to_linear
-    from diffav.render.camera import RigConfig, orbit_camera
-    from diffav.render.passes import render_rgb
-    from diffav.render.scene import RenderScene, RenderSettings, load_preset
-
     split = split_uv_seams(scan.faces, scan.uv_faces)
     verts = scan.vertices[split.vertex_index]
     mesh = RenderMesh(
@@ -41,7 +42,6 @@ def preview_sheet(subj, res: int = 256, spp: int = 16) -> np.ndarray:
     """(res, 4 res, 3) uint8: front, back, texture, segmentation."""
     import cv2
 
-    from diffav.core.labels import GARMENT_LABELS
     from diffav.uv import colorize_labels
 
     views = render_scan(subj.scan, subj.texture, res, spp)

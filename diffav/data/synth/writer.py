@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from diffav.core.labels import GARMENT_LABELS
+from diffav.data.synth.preview import preview_sheet
 from diffav.io.atomic import remove_temporaries, write_bytes, write_json
 from diffav.io.images import write_exr, write_png
 from diffav.io.mesh import write_obj
@@ -95,8 +96,6 @@ def write_subject(folder: str | Path, subj, preset: str, uv_res: int, texture_re
         ),
     )
     if preview:
-        from diffav.data.synth.preview import preview_sheet
-
         write_png(folder / "preview.png", preview_sheet(subj))
     write_json(folder / "params.json", params_of(subj, preset, uv_res, texture_res))
     return folder
