@@ -189,8 +189,10 @@ def geometry_scores(body, sp, fit, res: int = 256) -> dict:
     """The fitted body (with its fitted clothing thickness, no texture, no displacement map)
     against the true subject's scan: silhouette IoU from the photo camera turned about each
     body's own hips (:func:`diffav.photo.views.turned_camera`, the alignment of
-    :func:`~diffav.photo.views.turned_views`) per CHECK_YAWS, the fitted / true hip depth,
-    the standing height's error (%), PA-MPJPE of the body's keypoints (mm)."""
+    :func:`~diffav.photo.views.turned_views`) per CHECK_YAWS, and there the depth error (mm,
+    mean absolute, over the pixels both cover, each side's depth relative to its own hip pivot,
+    the fitted one scaled by the true / fitted pivot depth: shape, not size); the fitted / true
+    hip depth, the standing height's error (%), PA-MPJPE of the body's keypoints (mm)."""
     import torch
 
     from diffav.photo.fit import body_surface
@@ -210,13 +212,18 @@ def geometry_scores(body, sp, fit, res: int = 256) -> dict:
     true_pivot = sp.camera.R @ jt[hips].mean(0) + sp.camera.t
     fit_pivot = fit.camera.R @ jf[hips].mean(0) + fit.camera.t
     scan = scan_mesh(sp)
-    views = {}
+    views, depth_mm = {}, {}
+    size = true_pivot[2] / fit_pivot[2]
     for dy in CHECK_YAWS:
-        t_mask = render_surface(RenderScene([scan], turned_camera(true_cam, true_pivot, axis, dy), load_preset("plain"), RenderSettings(spp=1))).mask
-        f_mask = body_surface(fit.clothed_vertices, body, turned_camera(fit_cam, fit_pivot, axis, dy)).mask
+        ts = render_surface(RenderScene([scan], turned_camera(true_cam, true_pivot, axis, dy), load_preset("plain"), RenderSettings(spp=1)))
+        fs = body_surface(fit.clothed_vertices, body, turned_camera(fit_cam, fit_pivot, axis, dy))
+        t_mask, f_mask = ts.mask, fs.mask
         views[f"{dy:g}"] = float((t_mask & f_mask).sum()) / max(float((t_mask | f_mask).sum()), 1.0)
+        both = t_mask & f_mask  # the pivot stays where it was in each turned camera's frame
+        dt, df = ts.depth[both] - true_pivot[2], (fs.depth[both] - fit_pivot[2]) * size
+        depth_mm[f"{dy:g}"] = 1000.0 * float(np.abs(df - dt).mean()) if both.any() else float("nan")
     ht, hf = standing_height_m(body, sp.shape), standing_height_m(body, fit.shape)
-    return {"silhouette_iou": views, "depth_ratio": float(fit_pivot[2] / true_pivot[2]), "height_m": {"true": ht, "fitted": hf},
+    return {"silhouette_iou": views, "depth_error_mm": depth_mm, "depth_ratio": float(fit_pivot[2] / true_pivot[2]), "height_m": {"true": ht, "fitted": hf},
             "height_error_pct": 100.0 * (hf / ht - 1.0), "pa_mpjpe_mm": procrustes_mpjpe_mm(jf @ fit.camera.R.T, jt @ sp.camera.R.T)}
 
 
@@ -298,6 +305,9 @@ def geometry(args) -> None:
         for dy in CHECK_YAWS:
             view = "the photo's own view (vs truth)" if dy == 0 else f"unseen view, photo + {dy:g}°"
             row(f"[{v}] fitted body vs truth, {view}: silhouette IoU", cfg, stat([r["silhouette_iou"][f"{dy:g}"] for r in rs]))
+            if all("depth_error_mm" in r for r in rs):
+                row(f"[{v}] fitted body vs truth, {view}: depth error where both are seen (shape, not size)", cfg,
+                    stat([r["depth_error_mm"][f"{dy:g}"] for r in rs], "{:.1f}") + " mm")
         row(f"[{v}] fit silhouette IoU against the job's own mask", cfg, stat([r["fit_iou_job_mask"] for r in rs], "{:.4f}"))
         row(f"[{v}] fitted / true hip depth", cfg, stat([r["depth_ratio"] for r in rs]), "1 ± 0.04",
             "yes" if all(abs(r["depth_ratio"] - 1) <= 0.04 for r in rs) else "no")
