@@ -273,7 +273,8 @@ def geometry(args) -> None:
 
     variants = [v for v in args.variants.split(",") if v]
     if any(v not in GEOMETRY_VARIANTS for v in variants):
-        sys.exit(f"bench_photo: --variants takes {', '.join(GEOMETRY_VARIANTS)}")
+        print(f"bench_photo: --variants takes {', '.join(GEOMETRY_VARIANTS)}, got {args.variants!r}", file=sys.stderr)
+        sys.exit(2)
     diffav.set_backend()
     body = default_body()
     n = 2 if args.quick else args.subjects
