@@ -24,16 +24,22 @@ from diffav.anim.pose import (  # noqa: F401  (re-exports: the pose files are th
     shipped_poses,
     walk_cycle,
 )
+from diffav.avatar.assemble import avatar_render_mesh
+from diffav.body.anny_body import PHENOTYPES
 from diffav.body.posing import facing_yaw
 from diffav.errors import InputError
+from diffav.fit.skinning import posed_vertices
+from diffav.io.images import to_uint8
+from diffav.photo.flat import FlatView
+from diffav.render.camera import orbit_camera
+from diffav.render.framing import framing
+from diffav.uv.displacement import decode_displacement
 
 RESHAPE_FRAMES = 16
 
 
 def parse_reshape(spec: str) -> dict[str, float]:
     """``'weight=0.9,height=0.3'`` -> {phenotype: target in [0, 1]}."""
-    from diffav.body.anny_body import PHENOTYPES
-
     out = {}
     for item in spec.split(","):
         if not item.strip():
@@ -64,11 +70,6 @@ class AvatarFilm:
     """Renders the avatar mesh, its vertices changing, under even light on grey."""
 
     def __init__(self, avatar, res: int, spp: int):
-        from diffav.avatar.assemble import avatar_render_mesh
-        from diffav.photo.flat import FlatView
-        from diffav.render.camera import orbit_camera
-        from diffav.render.framing import framing
-
         self.mesh, self.split = avatar_render_mesh(avatar)
         lo, hi = avatar.vertices.min(0), avatar.vertices.max(0)
         self.rig = replace(framing(lo - 0.03, hi + 0.03, fov=40.0), elevation=0.1)
@@ -78,8 +79,6 @@ class AvatarFilm:
         self.view.set_vertices(self.mesh.name, vertices[self.split.vertex_index])
 
     def frame(self, camera, seed: int = 0) -> np.ndarray:
-        from diffav.io.images import to_uint8
-
         return to_uint8(self.view.render(camera, seed))
 
 
@@ -90,8 +89,6 @@ def turntable(avatar, views: int, res: int, spp: int, film: AvatarFilm | None = 
         film: the avatar's :class:`AvatarFilm` at ``res`` and ``spp`` when one is built already
             (its vertices the avatar's); None: built here.
     """
-    from diffav.render.camera import orbit_camera
-
     film = film or AvatarFilm(avatar, res, spp)
     yaw0 = facing_yaw(avatar.pose[0])
     cams = [orbit_camera(yaw0 + 2 * math.pi * i / views, res, res, replace(film.rig, elevation=0.15), f"turntable_{i:03d}") for i in range(views)]
@@ -103,9 +100,6 @@ def avatar_vertices(body, avatar, poses: np.ndarray, shapes: np.ndarray | None =
     """(V, 3) float32 world vertices of the avatar, clothing offsets included, for each pose
     (N, J, 3) (and shape (N, S); the avatar's when None): ``body(pose, shape, offsets).vertices``
     through :func:`diffav.fit.skinning.posed_vertices` (one skinning instead of forward's two)."""
-    from diffav.fit.skinning import posed_vertices
-    from diffav.uv.displacement import decode_displacement
-
     faces, uv, uvf = body.faces.cpu().numpy(), body.uv.cpu().numpy(), body.uv_faces.cpu().numpy()
     out = []
     disp = torch.from_numpy(avatar.displacement)
@@ -121,8 +115,6 @@ def avatar_vertices(body, avatar, poses: np.ndarray, shapes: np.ndarray | None =
 
 
 def film_frames(avatar, vertex_list: list[np.ndarray], res: int, spp: int) -> list[np.ndarray]:
-    from diffav.render.camera import orbit_camera
-
     film = AvatarFilm(avatar, res, spp)
     yaw0 = facing_yaw(avatar.pose[0])
     cam = orbit_camera(yaw0 + math.radians(25.0), res, res, film.rig, "film")
@@ -167,8 +159,6 @@ def animations(out: Path, body, avatar, cfg, film: AvatarFilm | None = None) -> 
         verts = avatar_vertices(body, avatar, poses)
         paths["repose"] = write_animation(out / f"repose{ext}", film_frames(avatar, verts, cfg.turntable_res, cfg.spp), fps=8)
     if cfg.reshape:
-        from diffav.body.anny_body import PHENOTYPES
-
         target = avatar.shape.copy()
         for k, v in parse_reshape(cfg.reshape).items():
             target[PHENOTYPES.index(k)] = v

@@ -25,6 +25,11 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from diffav.errors import DiffavError, InputError
+from diffav.io.atomic import check_writable_dir, write_json
+from diffav.io.images import write_png
+from diffav.photo.inputs import check_photo_file
+from diffav.photo.pipeline import photo_avatar
+from diffav.render.outputs import contact_sheet
 
 # Settings that change how a job shows its progress, not what it writes.
 DISPLAY_ONLY = ("progress",)
@@ -61,8 +66,6 @@ def batch_configs(base, photos: Sequence[str]) -> list:
     per_photo = [f"--{n}" for n in ("mask", "keypoints", "labels") if getattr(base, n)]
     if per_photo and len(photos) > 1:
         raise InputError(f"{', '.join(per_photo)} belong to one photo: give them with a single PHOTO, not {len(photos)}")
-    from diffav.io.atomic import check_writable_dir
-    from diffav.photo.inputs import check_photo_file
 
     check_writable_dir(base.out)  # once, not one failure per photo
     seen: dict[str, str] = {}
@@ -107,8 +110,6 @@ def run_batch(cfgs: Sequence, on_item: Callable[[BatchItem], None] | None = None
     dependency) becomes a ``failed`` item and the batch goes on; anything else (a full disk, an
     interrupt) stops it, every finished photo kept.
     """
-    from diffav.photo.pipeline import photo_avatar
-
     completer = None
     for cfg in cfgs:
         done = finished_report(cfg)
@@ -264,10 +265,6 @@ def write_batch_summary(out: str | Path, items: Sequence[BatchItem], tile: int =
     """``out/batch.json`` (every photo: status, folder, fit IoU, re-render PSNR, consistency,
     seconds) and ``out/contact_sheet.png`` (a row per finished photo: the photo and four views of
     its avatar's turntable), both written whole or not at all. Returns the paths written."""
-    from diffav.io.atomic import write_json
-    from diffav.io.images import write_png
-    from diffav.render.outputs import contact_sheet
-
     out = Path(out)
     paths = {"batch_json": write_json(out / "batch.json", {"photos": [_summary_row(i) for i in items]})}
     images, labels = [], []

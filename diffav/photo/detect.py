@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from diffav.core.native_output import quiet_native_output
-from diffav.errors import require
+from diffav.errors import InputError, require
+from diffav.photo.inputs import keypoint_box
 
 # MediaPipe landmark index of each of KEYPOINT_NAMES (-1: MediaPipe has none).
 MEDIAPIPE_TO_KEYPOINTS = (0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28, 31, 32, -1, -1, 29, 30)
@@ -318,8 +319,6 @@ def detect_person(srgb8: np.ndarray, need: str = "a person mask and keypoints", 
         MissingDependencyError: mediapipe is not installed; the message names the extra.
         InputError: ``person`` names no person found.
     """
-    from diffav.errors import InputError
-
     mp_pose = _pose_solution(f"finding {need} in a photo (or give --mask and --keypoints)")
     img = np.ascontiguousarray(srgb8[..., :3], np.uint8)
     kp, prob, world, world_vis = _pose_once(mp_pose, img, mask)
@@ -329,7 +328,6 @@ def detect_person(srgb8: np.ndarray, need: str = "a person mask and keypoints", 
     boxes, owner = people_in(segment_people(img))
     taken = _whose(owner, kp, prob) if det.found else -1
     if taken < 0 and det.found:  # Pose found someone the whole-photo segmentation missed
-        from diffav.photo.inputs import keypoint_box
 
         own = keypoint_box(kp, 0.3)
         if own is not None:

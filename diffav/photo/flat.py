@@ -14,11 +14,15 @@ from dataclasses import replace
 
 import numpy as np
 
+from diffav.avatar.rerender import compare_images, error_heatmap
+from diffav.io.images import linear_to_srgb, srgb_to_linear
+from diffav.render.mesh import set_vertex_positions
+from diffav.render.passes import render_rgb, render_surface
+from diffav.render.scene import RenderScene, RenderSettings, load_preset
+
 
 def flat_preset(background=(0.8, 0.8, 0.8)):
     """The ``plain`` preset (white dome, no lights) with a linear-RGB ``background``."""
-    from diffav.render.scene import load_preset
-
     return replace(load_preset("plain"), background=tuple(float(c) for c in background))
 
 
@@ -28,8 +32,6 @@ def background_plate(photo_srgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
     compared with the photo. Silhouette pixels of a photo mix the person with the background
     right behind them, so a flat colour there would count as error what is only the backdrop."""
     import cv2
-
-    from diffav.io.images import srgb_to_linear
 
     m = cv2.dilate(np.asarray(mask, np.uint8), np.ones((5, 5), np.uint8))
     img8 = (np.clip(photo_srgb, 0.0, 1.0) * 255 + 0.5).astype(np.uint8)
@@ -50,8 +52,6 @@ def background_plate(photo_srgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 def photo_background(photo_srgb: np.ndarray, mask: np.ndarray) -> tuple[float, float, float]:
     """The photo's mean background colour, linear RGB (mid grey when it has none)."""
-    from diffav.io.images import srgb_to_linear
-
     bg = photo_srgb[~mask].mean(0) if (~mask).any() else np.full(3, 0.5)
     return tuple(float(c) for c in srgb_to_linear(np.asarray(bg, np.float64)))
 
@@ -60,23 +60,16 @@ class FlatView:
     """A path-traced scene of meshes under even light, reused across cameras and vertex updates."""
 
     def __init__(self, meshes, camera, background=(0.8, 0.8, 0.8), spp: int = 16):
-        from diffav.render.scene import RenderScene, RenderSettings
-
         self.rs = RenderScene(list(meshes), camera, flat_preset(background), RenderSettings(spp=int(spp)))
         self.spp = int(spp)
 
     def set_vertices(self, name: str, vertices: np.ndarray) -> None:
         """Move the render vertices (seams split) of mesh ``name``."""
-        from diffav.render.mesh import set_vertex_positions
-
         set_vertex_positions(self.rs, name, vertices)
 
     def render(self, camera, seed: int = 0, surface: bool = False, plate: np.ndarray | None = None):
         """(H, W, 3) float32 sRGB in [0, 1] over the background (or over ``plate``, (H, W, 3)
         linear RGB, through the render's alpha), and the exact surface passes when ``surface``."""
-        from diffav.io.images import linear_to_srgb
-        from diffav.render.passes import render_rgb, render_surface
-
         self.rs.set_camera(camera)
         p = render_rgb(self.rs, self.spp, seed)
         rgb = p.rgb
@@ -94,8 +87,6 @@ def rerender_flat(avatar_mesh, camera, photo_srgb: np.ndarray, mask: np.ndarray,
         {"metrics": :func:`~diffav.avatar.rerender.compare_images` (PSNR, SSIM, MAE), "image":
         (H, W, 3) sRGB, "heatmap": (H, W, 3) uint8, "mask": (H, W) bool avatar coverage}.
     """
-    from diffav.avatar.rerender import compare_images, error_heatmap
-
     photo = np.asarray(photo_srgb, np.float32)
     view = FlatView([avatar_mesh], camera, photo_background(photo, mask), spp)
     img, surf = view.render(camera, seed, surface=True, plate=background_plate(photo, mask))

@@ -26,7 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from diffav.core.keypoint_names import COCO17_NAMES
+from diffav.core.labels import GARMENT_LABELS
 from diffav.errors import InputError
+from diffav.io.images import read_image, read_label_map, to_uint8
+from diffav.io.jsonfile import read_json
 
 log = logging.getLogger(__name__)
 
@@ -82,8 +85,6 @@ class Photo:
 
     @property
     def srgb8(self) -> np.ndarray:
-        from diffav.io.images import to_uint8
-
         return to_uint8(self.srgb)
 
 
@@ -282,8 +283,6 @@ def _check_size(a: np.ndarray, photo: Photo, path: Path, what: str) -> None:
 def load_mask(path: str | Path, photo: Photo) -> np.ndarray:
     """(H, W) bool person mask at the photo's working size: any image of the photo's size;
     white (> 50 %) is the person; an RGBA image's alpha is used when it has one."""
-    from diffav.io.images import read_image
-
     path = Path(path)
     try:
         img = read_image(path)
@@ -296,9 +295,6 @@ def load_mask(path: str | Path, photo: Photo) -> np.ndarray:
 
 def load_labels(path: str | Path, photo: Photo) -> np.ndarray:
     """(H, W) int32 garment labels (:data:`diffav.core.labels.GARMENT_LABELS`) at working size."""
-    from diffav.core.labels import GARMENT_LABELS
-    from diffav.io.images import read_label_map
-
     path = Path(path)
     labels = read_label_map(path)
     _check_size(labels, photo, path, "label image")
@@ -376,8 +372,6 @@ def load_keypoints(path: str | Path, photo: Photo) -> tuple[np.ndarray, list[str
     Raises:
         InputError: missing file, not JSON, no layout this reader knows, non-finite numbers.
     """
-    from diffav.io.jsonfile import read_json
-
     path = Path(path)
     data = read_json(path, "keypoint")
     people: list[np.ndarray] = []

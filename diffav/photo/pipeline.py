@@ -31,7 +31,36 @@ from typing import Literal
 import numpy as np
 
 from diffav.completion.methods import LEARNT_COMPLETIONS
-from diffav.errors import InputError
+from diffav.errors import InputError, MissingDependencyError
+from diffav.io.atomic import (
+    check_writable_dir,
+    ensure_writable_dir,
+    json_safe,
+    write_json,
+)
+from diffav.io.images import write_exr, write_png
+from diffav.photo.detect import MEDIAPIPE_LANDMARK_NAMES, WORLD_FRAME
+from diffav.photo.flat import rerender_flat
+from diffav.photo.inputs import (
+    KEYPOINT_NAMES,
+    PersonEvidence,
+    check_person,
+    default_focal_px,
+    largest_person,
+    load_keypoints,
+    load_labels,
+    load_mask,
+    load_photo,
+)
+from diffav.photo.partial import composite_visible, photo_partial_maps
+from diffav.photo.people import (
+    hidden_warnings,
+    parse_person,
+    people_warnings,
+    person_in_working_pixels,
+)
+from diffav.photo.report import build_report, write_report
+from diffav.render.backend import set_backend
 
 log = logging.getLogger(__name__)
 
@@ -162,7 +191,6 @@ class PhotoAvatarConfig:
                 raise InputError(f"--completion must be one of {choices}, got {self.completion!r}") from None
         if self.animation not in ("gif", "mp4"):
             raise InputError(f"--animation must be gif or mp4, got {self.animation!r}")
-        from diffav.photo.people import parse_person
 
         parse_person(self.person)
         return self
@@ -207,14 +235,6 @@ def gather_evidence(photo, cfg: PhotoAvatarConfig, during=None):
             of the detection. Its errors come first; then MediaPipe's ("no person found").
     """
     from diffav.photo.detect import detect_person, mediapipe_available
-    from diffav.photo.inputs import (
-        PersonEvidence,
-        check_person,
-        largest_person,
-        load_keypoints,
-        load_labels,
-        load_mask,
-    )
 
     warnings: list[str] = []
     sources: dict[str, str] = {}
@@ -231,19 +251,12 @@ def gather_evidence(photo, cfg: PhotoAvatarConfig, during=None):
     if cfg.labels:
         labels, sources["labels"] = load_labels(cfg.labels, photo), "user"
     during = during or (lambda: None)
-    from diffav.photo.people import (
-        hidden_warnings,
-        parse_person,
-        people_warnings,
-        person_in_working_pixels,
-    )
 
     if cfg.person is not None and kp is not None:
         raise InputError(f"{cfg.keypoints}: --person picks among the people MediaPipe finds; the --keypoints file already says who")
     if mask is None or kp is None:
         need = " and ".join(n for n, v in (("a person mask", mask), ("keypoints", kp)) if v is None)
         if not mediapipe_available():  # also imports MediaPipe here: the second thread imports nothing
-            from diffav.errors import MissingDependencyError
 
             raise MissingDependencyError(
                 f"{photo.path}: finding {need} needs MediaPipe: pip install 'diffav[photo]' (mediapipe==0.10.14), "
@@ -279,8 +292,6 @@ def gather_evidence(photo, cfg: PhotoAvatarConfig, during=None):
 
 def intrinsics_for(photo, cfg: PhotoAvatarConfig) -> tuple[np.ndarray, dict]:
     """(3, 3) K at the working size, and where the focal length came from."""
-    from diffav.photo.inputs import default_focal_px
-
     if cfg.focal_px is not None:
         f, src = cfg.focal_px * photo.scale, "user (--focal-px)"
     elif photo.focal_35mm is not None:
@@ -340,7 +351,6 @@ def completion_inputs(photo, evidence, cfg: PhotoAvatarConfig, body, uv_res: int
         run: ``run(name, fn, *args)`` runs a stage (:meth:`Stages.run` times it); None calls it.
     """
     from diffav.photo.fit import FitConfig, fit_body
-    from diffav.photo.partial import photo_partial_maps
 
     run = run or (lambda _name, fn, *a, **k: fn(*a, **k))
     K, focal = intrinsics_for(photo, cfg)
@@ -415,8 +425,6 @@ def photo_texture(avatar, photo, mask, body, fit, completion=None):
     exposure the completion gave them."""
     from dataclasses import replace
 
-    from diffav.photo.partial import composite_visible, photo_partial_maps
-
     # Through the avatar's own (clothed) surface, so that its re-render lines up with the photo.
     hi = photo_partial_maps(photo.srgb, mask, body, avatar.vertices, fit.camera, avatar.texture.shape[0])
     if completion is not None and completion.photo_gain is not None:
@@ -434,8 +442,6 @@ def write_outputs(out: Path, avatar, completion, partial, fit_info: dict, repose
     from diffav.avatar.export import export_glb, export_obj
     from diffav.body import default_body
     from diffav.completion.model import numpy_hwc
-    from diffav.io.atomic import json_safe, write_json
-    from diffav.io.images import write_exr, write_png
 
     body = default_body()
     clips = avatar_clips(body, avatar.pose, avatar.shape, repose)
@@ -457,8 +463,6 @@ def fit_record(body, photo, fit, evidence, focal: dict) -> dict:
     """fit.json: the camera (OpenCV, the original photo's pixels), pose, shape, keypoints (and
     MediaPipe's 3D world landmarks when it found the keypoints)."""
     from diffav.body.anny_body import PHENOTYPES
-    from diffav.photo.detect import MEDIAPIPE_LANDMARK_NAMES, WORLD_FRAME
-    from diffav.photo.inputs import KEYPOINT_NAMES
 
     w, h = photo.original_size
     cam = fit.camera.resized(w, h) if (w, h) != (fit.camera.width, fit.camera.height) else fit.camera
@@ -547,9 +551,6 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
         report: write ``report.json`` and ``report.png``; the demo writes its own, which holds
             this one.
     """
-    from diffav.io.atomic import check_writable_dir, ensure_writable_dir
-    from diffav.photo.inputs import load_photo
-
     t_start = time.perf_counter()
     cfg.validate()
     check_writable_dir(cfg.out)
@@ -569,8 +570,6 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
     from diffav.avatar.assemble import assemble_avatar, avatar_render_mesh
     from diffav.body import default_body
     from diffav.completion.model import Completer, shipped_models_dir
-    from diffav.photo.flat import rerender_flat
-    from diffav.render.backend import set_backend
 
     st = Stages(cfg.progress, 12 + bool(cfg.refine) + bool(report), torch_threads=cfg.torch_threads)
     st.seconds["inputs"] = round(t_photo, 3)
@@ -621,7 +620,6 @@ def photo_avatar(cfg: PhotoAvatarConfig, fit_config=None, completer=None, report
         paths, film = st.run("animations", animate)
         outputs.update(paths)
         timings.update(st.seconds)
-        from diffav.photo.report import build_report, write_report
 
         if report:
             rep = st.run("report", write_report, out, cfg, photo, evidence, fit, partial, label_source, focal, completion, completer,

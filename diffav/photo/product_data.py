@@ -18,7 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from diffav.data.dataset.builder import SubjectResult
+from diffav.body import default_body
+from diffav.core.seeds import stable_seed
+from diffav.data.dataset.builder import BodyUV, SubjectResult
+from diffav.data.dataset.executors import check_not_bootstrapping, run_tasks
 from diffav.data.dataset.product import (
     GT_FILES,
     INPUT_FILES,
@@ -32,7 +35,18 @@ from diffav.data.dataset.product import (
     sample_record,
     temporary_dir,
 )
+from diffav.data.synth.config import get_preset
+from diffav.data.synth.photo import PhotoConfig, subject_photo
 from diffav.errors import DiffavError, InputError
+from diffav.io.atomic import (
+    check_writable_dir,
+    ensure_writable_dir,
+    json_safe,
+    write_json,
+)
+from diffav.io.images import write_exr, write_png
+from diffav.photo.inputs import load_photo
+from diffav.photo.pipeline import PhotoAvatarConfig, completion_inputs, gather_evidence
 
 log = logging.getLogger(__name__)
 
@@ -54,8 +68,6 @@ class ProductTask:
 def _body():
     global _BODY
     if _BODY is None:
-        from diffav.body import default_body
-
         _BODY = default_body()
     return _BODY
 
@@ -87,10 +99,7 @@ def build_sample(task: ProductTask, _body_uv=None) -> SubjectResult:
 
 
 def _build_sample(task: ProductTask, t0: float) -> SubjectResult:
-    from diffav.core.seeds import stable_seed
-    from diffav.data.synth.config import get_preset
     from diffav.data.synth.generate import generate_subject
-    from diffav.data.synth.photo import PhotoConfig, subject_photo
 
     cfg, name, out = task.cfg, task.subject, Path(task.out)
     h = cfg.hash()
@@ -114,15 +123,6 @@ def _build_sample(task: ProductTask, t0: float) -> SubjectResult:
 
 
 def _write_sample(task: ProductTask, subj, shot, tmp: Path, h: str, t0: float) -> SubjectResult:
-    from diffav.io.atomic import json_safe, write_json
-    from diffav.io.images import write_exr, write_png
-    from diffav.photo.inputs import load_photo
-    from diffav.photo.pipeline import (
-        PhotoAvatarConfig,
-        completion_inputs,
-        gather_evidence,
-    )
-
     cfg, name, out = task.cfg, task.subject, Path(task.out)
     body = _body()
     rel = f"{SAMPLES}/{name}"
@@ -192,10 +192,6 @@ def build_product_dataset(out: str | Path, cfg: ProductConfig, opts) -> dict:
         InputError: a bad option or an unwritable output folder.
     """
     from tqdm import tqdm
-
-    from diffav.data.dataset.builder import BodyUV
-    from diffav.data.dataset.executors import check_not_bootstrapping, run_tasks
-    from diffav.io.atomic import check_writable_dir, ensure_writable_dir, write_json
 
     t0 = time.perf_counter()
     check_not_bootstrapping()

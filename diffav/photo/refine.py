@@ -34,12 +34,21 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
+from diffav.avatar.assemble import avatar_render_mesh
+from diffav.core.geometry import uniform_laplacian
 from diffav.core.labels import GARMENT_LABELS
 
 # Not torch.optim: its first step imports all of torch._dynamo (about 3 s), see diffav.fit.adam.
 from diffav.fit.adam import Adam, LinearWarmup
 from diffav.fit.loop import minimise, torch_threads
+from diffav.fit.skinning import offset_directions, posed_vertices
 from diffav.fit.terms import SilhouetteTerm, laplacian_energy, silhouette_view
+from diffav.io.images import linear_to_srgb, srgb_to_linear
+from diffav.photo.flat import FlatView, background_plate, rerender_flat
+from diffav.photo.inputs import person_window
+from diffav.photo.prior import PhotoSpace
+from diffav.render.camera import Camera
+from diffav.render.passes import render_rgb, render_surface
 
 
 @dataclass
@@ -109,9 +118,6 @@ def silhouette_setup(avatar, mask: np.ndarray, camera, res: int, pad: float, spp
     """The silhouette term of both geometry phases: the view scaled to a long side of at most
     ``res`` and cropped to the person's window (grown by ``pad`` of that side), since the
     backward's cost is per pixel and most pixels are backdrop. Returns (camera, term)."""
-    from diffav.avatar.assemble import avatar_render_mesh
-    from diffav.photo.inputs import person_window
-
     cam, m = silhouette_view(mask, camera, res, upscale=False)
     sh, sw = m.shape
     x0, y0, x1, y1 = person_window(m > 0.5, pad=max(8, round(pad * max(sw, sh))))
@@ -124,10 +130,6 @@ def refine_geometry(avatar, mask: np.ndarray, fit, body, cfg: RefineConfig):
     """Phase 1 (see the module docstring). Returns (vertices (V, 3), offsets (V, 3), rest
     vertices, pose (J, 3), camera, state, info)."""
     import roma
-
-    from diffav.fit.skinning import posed_vertices
-    from diffav.photo.prior import PhotoSpace
-    from diffav.render.camera import Camera
 
     cam, term = silhouette_setup(avatar, mask, fit.camera, cfg.res, 0.06, cfg.spp)
 
@@ -188,10 +190,6 @@ def refine_surface(avatar, mask: np.ndarray, camera, body, cfg: RefineConfig):
     """Phase 2: a per-vertex offset along the rest normals, on top of phase 1's clothing, moved
     by the differentiable silhouette at (up to) the photo's own resolution. Returns (vertices
     (V, 3), offsets (V, 3), rest vertices, info)."""
-    from diffav.core.geometry import uniform_laplacian
-    from diffav.fit.skinning import offset_directions
-    from diffav.photo.prior import PhotoSpace
-
     cam, term = silhouette_setup(avatar, mask, camera, cfg.surface_res, 0.04, cfg.spp)
     coarse = min(cfg.surface_coarse_iters, cfg.surface_iters * 3 // 4)  # a quarter at full resolution at least
     if coarse:
@@ -261,12 +259,6 @@ def refine_texture(avatar, photo_srgb: np.ndarray, mask: np.ndarray, camera, vis
     moves a quarter of them and leaves the rest to show through in the check. So each pixel is
     predicted from ``texture_supersample``² sub-pixel samples of the UV pass and the shading."""
     import cv2
-
-    from diffav.avatar.assemble import avatar_render_mesh
-    from diffav.io.images import linear_to_srgb, srgb_to_linear
-    from diffav.photo.flat import FlatView, background_plate
-    from diffav.photo.inputs import person_window
-    from diffav.render.passes import render_rgb, render_surface
 
     k = max(1, int(cfg.texture_supersample))
     x0, y0, x1, y1 = person_window(mask, pad=2)
@@ -382,9 +374,6 @@ def refine_avatar(avatar, partial, photo, mask: np.ndarray, fit, body, cfg: Refi
         photo: the :class:`~diffav.photo.inputs.Photo`; mask: its (H, W) person mask.
         fit: the :class:`~diffav.photo.fit.BodyFit`. check_spp: samples per pixel of the check after.
     """
-    from diffav.avatar.assemble import avatar_render_mesh
-    from diffav.photo.flat import rerender_flat
-
     cfg = cfg or RefineConfig()
     t0 = time.perf_counter()
     info: dict = {"iters": cfg.iters}

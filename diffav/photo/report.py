@@ -16,6 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
+from diffav.io.atomic import json_safe, write_json
+from diffav.io.images import to_uint8, write_png
+from diffav.render.camera import orbit_camera
+from diffav.render.outputs import contact_sheet
+
 NOVEL_YAWS = (90.0, 180.0, 270.0)
 
 
@@ -53,7 +58,6 @@ def novel_views(avatar, res: int, spp: int, film=None) -> list[tuple[str, np.nda
 
     from diffav.body.posing import facing_yaw
     from diffav.photo.animate import AvatarFilm
-    from diffav.render.camera import orbit_camera
 
     film = film or AvatarFilm(avatar, res, spp)
     yaw0 = facing_yaw(avatar.pose[0])
@@ -67,8 +71,6 @@ def sheet_rows(photo, evidence, fit, partial, completion, rerender, refined, ava
     re-render and its error (and after ``--refine``); the partial texture, the avatar's texture
     and the completed segmentation. :func:`report_sheet` and the demo's sheet both start with
     them."""
-    from diffav.io.images import to_uint8
-
     def db(x):
         return "inf" if not math.isfinite(x) else f"{x:.1f} dB"
 
@@ -89,8 +91,6 @@ def sheet_rows(photo, evidence, fit, partial, completion, rerender, refined, ava
 
 def grid(rows: list[list[tuple[np.ndarray, str]]], tile: int = 224) -> np.ndarray:
     """(H, W, 3) uint8: rows of (image, label) tiles, each letterboxed square, short rows padded white."""
-    from diffav.render.outputs import contact_sheet
-
     cols = max(len(r) for r in rows)
     blank = (np.full((8, 8, 3), 255, np.uint8), "")
     tiles = [t for r in rows for t in r + [blank] * (cols - len(r))]
@@ -148,9 +148,6 @@ def write_report(out: Path, cfg, photo, evidence, fit, partial, label_source, fo
                  avatar, outputs, timings, t_start, consistency: dict | None = None, film=None) -> dict:
     """Write report.png and report.json; returns the report. ``film``: the avatar's
     :class:`~diffav.photo.animate.AvatarFilm` when one is built already (the turntable's)."""
-    from diffav.io.atomic import json_safe, write_json
-    from diffav.io.images import write_png
-
     report = build_report(out, cfg, photo, evidence, fit, partial, label_source, focal, completer, rerender, refined, outputs, timings,
                           consistency)
     t0 = time.perf_counter()

@@ -14,6 +14,18 @@ from pathlib import Path
 
 import numpy as np
 
+from diffav.avatar.rerender import lit_scene, render_view
+from diffav.core.mesh import body_render_mesh
+from diffav.core.seeds import stable_seed
+from diffav.data.synth.config import get_preset
+from diffav.io.atomic import write_json
+from diffav.io.images import linear_to_srgb8, srgb_to_linear, write_png
+from diffav.io.mesh import bounds
+from diffav.render.camera import Camera, orbit_camera
+from diffav.render.framing import FRONTAL_MARGIN, ORBIT_ELEVATION, framing
+from diffav.render.lighting import random_appearance
+from diffav.render.scene import load_preset
+
 
 @dataclass
 class SyntheticPhoto:
@@ -43,9 +55,6 @@ class SyntheticPhoto:
         """Write ``name.png``, ``name_mask.png``, ``name_keypoints.json`` (17 COCO rows of x, y,
         confidence), ``name_labels.png`` (garment label per pixel) and
         ``name_truth.json`` (camera, pose, shape)."""
-        from diffav.io.atomic import write_json
-        from diffav.io.images import write_png
-
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         paths = {
@@ -67,17 +76,7 @@ def synthetic_photo(body, seed: int = 0, index: int = 0, res: int = 256, yaw_deg
     (``res * aspect`` tall), seen from ``yaw_deg`` degrees around it."""
     import torch
 
-    from diffav.avatar.rerender import lit_scene, render_view
-    from diffav.core.mesh import body_render_mesh
-    from diffav.core.seeds import stable_seed
-    from diffav.data.synth.config import get_preset
     from diffav.data.synth.generate import generate_subject
-    from diffav.io.images import linear_to_srgb8, srgb_to_linear
-    from diffav.io.mesh import bounds
-    from diffav.render.camera import orbit_camera
-    from diffav.render.framing import FRONTAL_MARGIN, ORBIT_ELEVATION, framing
-    from diffav.render.lighting import random_appearance
-    from diffav.render.scene import load_preset
 
     subj = generate_subject(body, seed, index, get_preset(preset), uv_res=uv_res, texture_res=texture_res)
     s = subj.scan
@@ -99,7 +98,5 @@ def synthetic_photo(body, seed: int = 0, index: int = 0, res: int = 256, yaw_deg
 
 def load_truth(path: str | Path) -> dict:
     """The ``*_truth.json`` written by :meth:`SyntheticPhoto.write`."""
-    from diffav.render.camera import Camera
-
     d = json.loads(Path(path).read_text())
     return {"camera": Camera.from_dict(d["camera"]), "pose": np.asarray(d["pose"], np.float32), "shape": np.asarray(d["shape"], np.float32)}

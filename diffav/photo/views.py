@@ -36,7 +36,13 @@ import math
 
 import numpy as np
 
+from diffav.avatar.rerender import compare_images
 from diffav.core.labels import GARMENT_LABELS
+from diffav.core.metrics import masked_psnr, masked_ssim, ssim_map
+from diffav.io.images import srgb_to_linear
+from diffav.photo.flat import FlatView
+from diffav.photo.inputs import KEYPOINT_NAMES
+from diffav.render.camera import Camera
 
 # Even light for both sides of the novel views, and the backdrop a missed person pixel shows.
 NOVEL_BACKGROUND = (0.8, 0.8, 0.8)
@@ -59,8 +65,6 @@ def turned_camera(camera, pivot: np.ndarray, axis: np.ndarray, yaw_deg: float, n
     own coordinates (OpenCV), the sense :func:`~diffav.render.camera.orbit_camera`'s yaw turns
     for an upward axis. The scene, seen from the new camera, is the scene turned the other way
     about the pivot: x' = Q (x - p) + p with Q the rotation by -yaw, so R' = Q R, t' = Q (t - p) + p."""
-    from diffav.render.camera import Camera
-
     Q = axis_rotation(axis, -math.radians(yaw_deg))
     p = np.asarray(pivot, np.float64)
     return Camera(camera.K, Q @ camera.R, Q @ (camera.t - p) + p, camera.width, camera.height, name)
@@ -82,9 +86,6 @@ def turned_views(scan_mesh, true_camera, true_joints_world: np.ndarray, fit, ava
         depths from their cameras (metres) with their ratio, fitted over true.
     """
     from diffav.avatar.assemble import avatar_render_mesh
-    from diffav.avatar.rerender import compare_images
-    from diffav.photo.flat import FlatView
-    from diffav.photo.inputs import KEYPOINT_NAMES
 
     hips = [KEYPOINT_NAMES.index(n) for n in HIPS]
     true_cam = true_camera.resized(res, res)
@@ -117,7 +118,6 @@ def uv_metrics(completion, subj, layout: np.ndarray, avatar_texture: np.ndarray 
     sRGB: the completion with the photo's colours on the texels it saw) taken down to R."""
     import cv2
 
-    from diffav.avatar.rerender import compare_images
     from diffav.completion.model import numpy_hwc
 
     r = layout.shape[0]
@@ -147,8 +147,6 @@ def uv_metrics(completion, subj, layout: np.ndarray, avatar_texture: np.ndarray 
 def hip_pivot(camera, joints_world: np.ndarray) -> np.ndarray:
     """(3,) the hip centre of ``joints_world`` ((J, 3), world frame, :data:`diffav.photo.inputs.KEYPOINT_NAMES`)
     in ``camera``'s coordinates: the point the views turn about."""
-    from diffav.photo.inputs import KEYPOINT_NAMES
-
     hips = [KEYPOINT_NAMES.index(n) for n in HIPS]
     return camera.R @ np.asarray(joints_world, np.float64)[hips].mean(0) + camera.t
 
@@ -167,8 +165,6 @@ def retextured(mesh, texture_srgb: np.ndarray, size: int | None = None, name: st
 
     import cv2
 
-    from diffav.io.images import srgb_to_linear
-
     tex = np.asarray(texture_srgb)
     if tex.ndim != 3 or tex.shape[2] != 3:
         raise ValueError(f"texture must be (T, T, 3), got {tex.shape}")
@@ -185,8 +181,6 @@ def turned_renders(mesh, camera, joints_world: np.ndarray, yaws, res: int, spp: 
     about the camera's vertical, under even light: the cameras and sampler seeds (the yaw's index)
     of the truth's side of :func:`turned_views`. Returns per yaw ((res, res, 3) float32 sRGB, the
     exact surface passes: mask, segmentation, ...)."""
-    from diffav.photo.flat import FlatView
-
     cam = camera.resized(res, res)
     axis = camera.R @ np.array([0.0, 1.0, 0.0])
     pivot = hip_pivot(camera, joints_world)
@@ -211,7 +205,6 @@ def texture_view_scores(image: np.ndarray, truth: np.ndarray, mask: np.ndarray, 
     import torch
 
     from diffav.core.colour import delta_e_ciede2000, srgb_to_lab
-    from diffav.core.metrics import masked_psnr, masked_ssim, ssim_map
 
     a, b = np.clip(np.asarray(image, np.float64), 0, 1), np.clip(np.asarray(truth, np.float64), 0, 1)
     mask = np.asarray(mask, bool)
@@ -271,7 +264,6 @@ def uv_texture_scores(texture: np.ndarray, truth: np.ndarray, labels: np.ndarray
     import torch
 
     from diffav.core.colour import delta_e_ciede2000, srgb_to_lab
-    from diffav.core.metrics import masked_psnr
 
     def unit(x):
         x = np.asarray(x)
