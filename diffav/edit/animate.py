@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 
+from diffav.render.camera import orbit_camera
+
 
 def length_frames(av, sleeve, legs, completer, length_model, body, film, frames: int = 8) -> list[np.ndarray]:
     """(frames) (res, res, 3) uint8 renders from a fixed camera (25 degrees off the front).
@@ -16,11 +18,10 @@ def length_frames(av, sleeve, legs, completer, length_model, body, film, frames:
     """
     from dataclasses import replace
 
+    from diffav.body.posing import facing_yaw
     from diffav.edit.ops import estimate_lengths, length_edit
     from diffav.edit.writer import build_avatar
-    from diffav.body.posing import facing_yaw
     from diffav.photo.animate import AvatarFilm
-    from diffav.render.camera import orbit_camera
 
     s0, l0 = estimate_lengths(av.segmentation, body)
     out, cam = [], None

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from diffav.edit.length import edit_segmentation, limb_iou, limb_texels
+
 
 def length_pair_scores(body, completer, length_model, a, b, a_at_b=None) -> dict:
     """IoUs (:func:`~diffav.edit.length.limb_iou`: arms, legs, mean) of A (a
@@ -17,7 +19,6 @@ def length_pair_scores(body, completer, length_model, a, b, a_at_b=None) -> dict
     edited segmentation before the network; with ``a_at_b``: "vs_a_at_b" (IoUs against it) and
     "texture_l1" {"colour_matched", "network"}: mean absolute sRGB error of the repainted texels
     against its texture}."""
-    from diffav.edit.length import edit_segmentation, limb_iou, limb_texels
     from diffav.edit.ops import length_edit
 
     limbs = limb_texels(body, a.maps.uv_res)

@@ -17,6 +17,8 @@ import numpy as np
 
 from diffav.core.labels import GARMENT_LABELS
 from diffav.errors import InputError
+from diffav.io.images import read_exr, read_image, read_label_map
+from diffav.io.jsonfile import read_json
 
 MAPS = ("texture.png", "segmentation.png", "displacement.exr", "partial_texture.png", "partial_segmentation.png",
         "visibility.png", "avatar.png", "fit.json")
@@ -82,9 +84,6 @@ def read_avatar(folder: str | Path) -> AvatarMaps:
         InputError: no such folder; missing files (all named); unreadable maps; maps of
             different sizes; labels outside :data:`GARMENT_LABELS`; a fit.json without pose and shape.
     """
-    from diffav.io.images import read_exr, read_image, read_label_map
-    from diffav.io.jsonfile import read_json
-
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"{folder}: avatar folder not found")

@@ -37,6 +37,12 @@ import numpy as np
 from diffav.edit.folder import AvatarMaps, read_avatar
 from diffav.edit.layout_mesh import LayoutMesh, read_layout_mesh
 from diffav.errors import InputError
+from diffav.io.atomic import check_writable_dir, write_bytes, write_json
+from diffav.io.images import read_image, to_uint8, write_png
+from diffav.io.mesh import mtl_bytes, obj_bytes
+from diffav.photo.pipeline import write_outputs
+from diffav.registration.bake import texel_surface
+from diffav.registration.closest import MeshQuery
 
 # Texels whose closest point on the other mesh is farther than this take nothing from it (metres).
 MAX_DISTANCE = 0.03
@@ -94,8 +100,6 @@ def correspond(a: LayoutMesh, b: LayoutMesh, resolution: int, query=None) -> Cor
     Args:
         query: a :class:`~diffav.registration.closest.MeshQuery` on B's mesh, when one is built.
     """
-    from diffav.registration.bake import texel_surface
-    from diffav.registration.closest import MeshQuery
     from diffav.uv import surface_uv
 
     raster, points, normals = texel_surface(a.vertices, a.faces, a.uv, a.uv_faces, int(resolution))
@@ -193,8 +197,6 @@ def avatar_surface(maps: AvatarMaps, pose: str = "fitted", body=None) -> LayoutM
 
 def _read_texture(path: str | Path) -> np.ndarray:
     """(S, S, 3) float32 sRGB in [0, 1]; InputError for a non-square or out-of-range size."""
-    from diffav.io.images import read_image
-
     img = read_image(path)
     img = img.repeat(3, -1) if img.shape[-1] == 1 else img[..., :3]
     h, w = img.shape[:2]
@@ -211,8 +213,6 @@ def staged_folder(out: str | Path):
     """Yield an empty temporary folder beside ``out``; on success its files move into ``out``
     (the folder renamed when ``out`` does not exist yet, else file by file, each an atomic rename).
     On failure it is removed and ``out`` is untouched."""
-    from diffav.io.atomic import check_writable_dir
-
     out = check_writable_dir(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
@@ -312,10 +312,6 @@ def export_layout(avatar_dir: str | Path, target: str | Path, size: int = 1024, 
 
 def write_layout_export(out: str | Path, result: LayoutExport) -> dict[str, str]:
     """Write :func:`export_layout`'s result into the folder ``out`` (see the module docstring)."""
-    from diffav.io.atomic import write_bytes, write_json
-    from diffav.io.images import to_uint8, write_png
-    from diffav.io.mesh import mtl_bytes, obj_bytes
-
     names = {"texture": "texture.png", "segmentation": "segmentation.png", "coverage": "coverage.png",
              "report": "layout.json", "obj": "layout.obj", "mtl": "layout.mtl"}
     with staged_folder(out) as tmp:
@@ -384,7 +380,6 @@ def import_texture(texture: str | Path, source: str | Path, avatar_dir: str | Pa
     src = read_layout_mesh(source)
     tex = with_gutter(_read_texture(texture), src)
     surf = avatar_surface(maps, pose, body)
-    from diffav.registration.closest import MeshQuery
 
     q = MeshQuery(src.vertices, src.faces)
     t = maps.export_texture.shape[0]
@@ -422,9 +417,6 @@ def write_imported_avatar(out: str | Path, result: TextureImport, body=None) -> 
     avatar`` writes, with a rigged GLB), plus ``import.json`` and ``coverage.png``."""
     from diffav.body import default_body
     from diffav.edit.writer import build_avatar, completion_of, partial_of
-    from diffav.io.atomic import write_json
-    from diffav.io.images import write_png
-    from diffav.photo.pipeline import write_outputs
 
     body = body or default_body()
     maps = result.maps

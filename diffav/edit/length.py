@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from diffav.core.labels import GARMENT_LABELS
+from diffav.data.synth.garments import LAYERS, garment_layers
+from diffav.edit.texels import texel_surface
 from diffav.errors import InputError
 
 SKIN, UPPER, LOWER = (GARMENT_LABELS.index(n) for n in ("skin", "upper", "lower"))
@@ -62,8 +64,6 @@ class LimbTexels:
 
     def cover(self, sleeve: float | None = None, legs: float | None = None) -> np.ndarray:
         """(R, R) bool texels that a sleeve of length ``sleeve`` (or trousers of length ``legs``) cover."""
-        from diffav.data.synth.garments import LAYERS, garment_layers
-
         layer = garment_layers(self.geom, _probe_outfit(sleeve, legs), self.points)
         want = LAYERS.index("shirt" if sleeve is not None else "lower")
         out = np.zeros(self.mask.shape, bool)
@@ -80,8 +80,6 @@ def limb_texels(body, resolution: int, shape=None) -> LimbTexels:
 
 @functools.lru_cache(maxsize=4)
 def _limb_texels(body, resolution: int, shape: tuple | None) -> LimbTexels:
-    from diffav.edit.texels import texel_surface
-
     ts = texel_surface(body, resolution, shape)
     lt = LimbTexels(ts.mask, np.zeros(ts.mask.shape, bool), np.zeros(ts.mask.shape, bool), ts.geom, ts.points)
     arm = lt.cover(sleeve=LIMB_END) ^ lt.cover(sleeve=0.0)

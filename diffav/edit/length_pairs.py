@@ -13,7 +13,21 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from diffav.edit.length import changed_texels, edit_segmentation, effective_lengths, limb_texels, with_lengths
+from diffav.body.anny_body import PHENOTYPES
+from diffav.data.synth.config import get_preset
+from diffav.data.synth.garments import LAYER_LABEL, rest_geometry
+from diffav.data.synth.generate import _GUTTER, subject_rngs, texel_layers
+from diffav.data.synth.outfit import sample_outfit
+from diffav.data.synth.patterns import paint_texture
+from diffav.data.synth.subject import sample_phenotype
+from diffav.edit.length import (
+    changed_texels,
+    edit_segmentation,
+    effective_lengths,
+    limb_texels,
+    with_lengths,
+)
+from diffav.uv import dilate_map
 
 # Textures are painted at this multiple of the map resolution and area-filtered down, as the
 # generator's gt_texture is (it paints at the scan texture's size).
@@ -34,15 +48,6 @@ def subject_variants(body, seed: int, index: int, resolution: int, lengths: list
         subject's own first; and the subject's phenotypes (6,) float32.
     """
     import cv2
-
-    from diffav.body.anny_body import PHENOTYPES
-    from diffav.data.synth.config import get_preset
-    from diffav.data.synth.garments import LAYER_LABEL, rest_geometry
-    from diffav.data.synth.generate import _GUTTER, subject_rngs, texel_layers
-    from diffav.data.synth.outfit import sample_outfit
-    from diffav.data.synth.patterns import paint_texture
-    from diffav.data.synth.subject import sample_phenotype
-    from diffav.uv import dilate_map
 
     cfg = get_preset("default")
     rngs = subject_rngs(seed, index)

@@ -14,7 +14,27 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from diffav.avatar.assemble import upsample_texture
+from diffav.completion.model import StageModel, shipped_models_dir
+from diffav.completion.prior import structural_prior
+from diffav.completion.stages import (
+    colors_to_labels,
+    decode_output,
+    length_input,
+    segmentation_input,
+    texture_input,
+)
+from diffav.data.synth.patterns import fabric_coords
 from diffav.edit.folder import AvatarMaps, check_same_resolution, garment_label
+from diffav.edit.length import (
+    LOWER,
+    UPPER,
+    changed_texels,
+    check_length,
+    edit_segmentation,
+    limb_texels,
+)
+from diffav.edit.texels import texel_surface
 from diffav.errors import InputError
 
 TEXTURE_GARMENTS = ("upper", "lower", "shoes")
@@ -46,8 +66,6 @@ def _hwc(x: torch.Tensor) -> np.ndarray:
 @torch.no_grad()
 def complete_texture(completer, partial_texture: np.ndarray, visibility: np.ndarray) -> np.ndarray:
     """The texture network on (R, R, 3) partial texture and (R, R) visibility -> (R, R, 3)."""
-    from diffav.completion.stages import decode_output, texture_input
-
     ctx = completer.ctx
     x = texture_input(_chw(partial_texture), torch.from_numpy(visibility.astype(np.float32))[None, None], ctx)
     return _hwc(decode_output("texture", completer.models["texture"].run(x), ctx)["texture"])
@@ -56,8 +74,6 @@ def complete_texture(completer, partial_texture: np.ndarray, visibility: np.ndar
 @torch.no_grad()
 def complete_segmentation(completer, partial_segmentation: np.ndarray, visibility: np.ndarray) -> np.ndarray:
     """The segmentation network on (R, R) partial labels and visibility -> (R, R) int64 labels."""
-    from diffav.completion.stages import decode_output, segmentation_input
-
     ctx = completer.ctx
     x = segmentation_input(torch.from_numpy(partial_segmentation.astype(np.int64))[None],
                            torch.from_numpy(visibility.astype(np.float32))[None, None], ctx)
@@ -74,8 +90,6 @@ def load_length_model(path=None):
     """The length network (:class:`~diffav.completion.model.StageModel` of the length stage);
     default: ``length.safetensors`` of the shipped models."""
     from pathlib import Path
-
-    from diffav.completion.model import StageModel, shipped_models_dir
 
     return StageModel.load(Path(path) if path else shipped_models_dir() / "length.safetensors", "length")
 
@@ -97,8 +111,6 @@ def upsampled_mask(mask: np.ndarray, size: int) -> np.ndarray:
 def export_texture(before: np.ndarray, texture: np.ndarray, changed: np.ndarray, layout: np.ndarray, inside: np.ndarray | None = None) -> np.ndarray:
     """The edited export texture (T, T, 3): ``before`` outside the changed texels (their T-blocks),
     the upsampled edited texture ``texture`` (R, R, 3) inside, or ``inside`` (T, T, 3) where given."""
-    from diffav.avatar.assemble import upsample_texture
-
     t = before.shape[0]
     big = upsampled_mask(changed, t)
     new = upsample_texture(texture, t, layout) if inside is None else inside
@@ -112,8 +124,6 @@ def tile_sample(sample: np.ndarray, surface, garment: str, scale: float) -> np.n
     and along the garment's fabric (the same frame the generated garments' patterns use, so tiles
     run on across UV seams and keep their size on the surface). -> (R, R, 3) float32, 0 off the
     layout (surface: a :class:`~diffav.edit.texels.TexelSurface`)."""
-    from diffav.data.synth.patterns import fabric_coords
-
     sp = surface.points
     around, along, _ = fabric_coords(surface.geom, sp.points, sp.faces, _FABRIC_LAYER[garment])
     h, w = sample.shape[:2]
@@ -148,8 +158,6 @@ def texture_edit(av: AvatarMaps, garment: str, sample: np.ndarray, scale: float,
         sample: (h, w, 3) float sRGB in [0, 1]. scale: tile size on the body, metres (> 0).
     """
     import cv2
-
-    from diffav.edit.texels import texel_surface
 
     g = garment_label(garment, TEXTURE_GARMENTS)
     _check_resolution(av, completer)
@@ -226,8 +234,6 @@ def swap_edit(a: AvatarMaps, b: AvatarMaps, garment: str, completer) -> EditResu
     # the same label's known texels instead (A's kept ones, B's garment): mirror, else nearest.
     fill = affected & ~reg_b & ~from_b
     if fill.any():
-        from diffav.completion.prior import structural_prior
-
         ctx = completer.ctx
         copied = structural_prior(tex, ctx.layout & ~fill, seg, ctx.mirror, ctx.layout)
         tex = np.where(fill[..., None], copied, tex).astype(np.float32)
@@ -235,7 +241,6 @@ def swap_edit(a: AvatarMaps, b: AvatarMaps, garment: str, completer) -> EditResu
     # In the export texture, B's own full-size colours wherever B's garment is taken.
     t = a.export_texture.shape[0]
     own_b = upsampled_mask((reg_b | from_b) & (seg == g), t)
-    from diffav.avatar.assemble import upsample_texture
 
     inside = np.where(own_b[..., None], b.export_texture if b.export_texture.shape[0] == t else upsample_texture(b.texture, t, completer.ctx.layout),
                       upsample_texture(tex, t, completer.ctx.layout))
@@ -278,9 +283,6 @@ def length_edit(av: AvatarMaps, sleeve: float | None, legs: float | None, comple
     ``colour_match``: shift the repainted colours of each label to its kept texels' median
     (:func:`match_colours`).
     """
-    from diffav.completion.stages import colors_to_labels, length_input
-    from diffav.edit.length import changed_texels, check_length, edit_segmentation, limb_texels
-
     sleeve = None if sleeve is None else check_length(sleeve, "sleeve")
     legs = None if legs is None else check_length(legs, "legs")
     if sleeve is None and legs is None:
@@ -315,8 +317,6 @@ def length_edit(av: AvatarMaps, sleeve: float | None, legs: float | None, comple
 def estimate_lengths(segmentation: np.ndarray, body) -> tuple[float, float]:
     """(sleeve, legs) that best explain a segmentation's arms and legs: the lengths, in steps of
     0.05, whose rule cover matches the upper (lower) labels of the arm (leg) zone best (IoU)."""
-    from diffav.edit.length import LOWER, UPPER, limb_texels
-
     limbs = limb_texels(body, segmentation.shape[0])
     grid = np.round(np.arange(0.0, 1.0001, 0.05), 2)
     best = []

@@ -14,7 +14,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from diffav.avatar.assemble import upsample_texture
+from diffav.body.anny_body import PHENOTYPES
 from diffav.edit.folder import AvatarMaps
+from diffav.edit.length_pairs import subject_variants
+from diffav.edit.texels import texel_surface
+from diffav.edit.writer import build_avatar, completion_of, partial_of
+from diffav.io.atomic import ensure_writable_dir
+from diffav.photo.pipeline import write_outputs
 
 # Texels whose rest normal has at least this +Z component count as seen by the frontal camera.
 FRONT_COSINE = 0.25
@@ -37,11 +44,6 @@ def synthetic_avatar(body, completer, seed: int, index: int, oracle: bool = True
                      lengths: tuple[float, float] | None = None) -> SyntheticAvatar:
     """Subject ``index`` of ``seed`` (at ``lengths`` (sleeve, legs) when given) as avatar maps at
     the completer's UV resolution, in the rest pose; its export texture is the completed texture upsampled."""
-    from diffav.avatar.assemble import upsample_texture
-    from diffav.body.anny_body import PHENOTYPES
-    from diffav.edit.length_pairs import subject_variants
-    from diffav.edit.texels import texel_surface
-
     r = completer.uv_res
     variants, shape = subject_variants(body, seed, index, r, [lengths] if lengths else [])
     ln, tex8, seg8 = variants[-1]
@@ -74,10 +76,6 @@ def write_synthetic_avatar(out: str | Path, body, completer, seed: int, index: i
                            texture_size: int = 256, lengths: tuple[float, float] | None = None) -> SyntheticAvatar:
     """:func:`synthetic_avatar`, written as the avatar folder ``out`` (what ``diffav avatar`` writes)."""
     from dataclasses import replace
-
-    from diffav.edit.writer import build_avatar, completion_of, partial_of
-    from diffav.io.atomic import ensure_writable_dir
-    from diffav.photo.pipeline import write_outputs
 
     s = synthetic_avatar(body, completer, seed, index, oracle, texture_size, lengths)
     folder = ensure_writable_dir(out)

@@ -8,6 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from diffav.data.synth.garments import SurfacePoints, rest_geometry
+
 
 @dataclass(frozen=True)
 class TexelSurface:
@@ -36,7 +38,6 @@ def texel_surface(body, resolution: int, shape=None) -> TexelSurface:
 def _texel_surface(body, resolution: int, shape: tuple | None) -> TexelSurface:
     import torch
 
-    from diffav.data.synth.garments import SurfacePoints, rest_geometry
     from diffav.uv import rasterize_uv
 
     geom = rest_geometry(body, None if shape is None else torch.tensor([shape], dtype=body.dtype))

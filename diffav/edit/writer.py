@@ -15,7 +15,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from diffav.avatar.assemble import assemble_avatar
+from diffav.body.posing import facing_yaw
+from diffav.completion.context import body_context
+from diffav.completion.model import Completion
+from diffav.completion.stages import labels_to_colors
 from diffav.edit.folder import AvatarMaps
+from diffav.io.atomic import ensure_writable_dir, write_json
+from diffav.io.images import to_uint8, write_png
+from diffav.photo.animate import AvatarFilm, turntable
+from diffav.photo.pipeline import write_outputs
+from diffav.photo.report import grid
+from diffav.render.backend import set_backend
+from diffav.render.camera import orbit_camera
 
 
 @dataclass(frozen=True)
@@ -30,10 +42,6 @@ class FilmSettings:
 
 def completion_of(maps: AvatarMaps):
     """The maps as a :class:`~diffav.completion.model.Completion` (what assembly and export read)."""
-    from diffav.completion.context import body_context
-    from diffav.completion.model import Completion
-    from diffav.completion.stages import labels_to_colors
-
     seg = torch.from_numpy(maps.segmentation.astype(np.int64))
     pal = body_context(maps.uv_res).palette
     return Completion(texture=torch.from_numpy(maps.texture.transpose(2, 0, 1).copy()), segmentation=seg,
@@ -46,8 +54,6 @@ def build_avatar(body, maps: AvatarMaps):
     displacement decoded onto them, and the maps' export texture as its texture."""
     from dataclasses import replace
 
-    from diffav.avatar.assemble import assemble_avatar
-
     av = assemble_avatar(body, completion_of(maps), shape=maps.shape_vector(), pose=maps.pose_array(), texture_size=maps.export_texture.shape[0])
     return replace(av, texture=np.clip(maps.export_texture, 0, 1).astype(np.float32))
 
@@ -55,10 +61,6 @@ def build_avatar(body, maps: AvatarMaps):
 def views_of(avatar, film: FilmSettings, yaws=(0.0, 180.0)) -> list[np.ndarray]:
     """(res, res, 3) uint8 renders of the avatar from the front-relative yaws (degrees)."""
     from dataclasses import replace
-
-    from diffav.body.posing import facing_yaw
-    from diffav.photo.animate import AvatarFilm
-    from diffav.render.camera import orbit_camera
 
     f = AvatarFilm(avatar, film.res, film.spp)
     yaw0 = facing_yaw(avatar.pose[0])
@@ -69,10 +71,6 @@ def views_of(avatar, film: FilmSettings, yaws=(0.0, 180.0)) -> list[np.ndarray]:
 def report_sheet(before: list[tuple[str, AvatarMaps, object]], after: AvatarMaps, after_avatar, film: FilmSettings, title: str) -> np.ndarray:
     """(H, W, 3) uint8: one row per input avatar (its texture, segmentation, front and back) and
     one for the edited avatar. ``before``: (caption, maps, avatar) of each input."""
-    from diffav.completion.context import body_context
-    from diffav.io.images import to_uint8
-    from diffav.photo.report import grid
-
     pal = body_context(after.uv_res).palette
 
     def row(caption, maps, avatar):
@@ -94,9 +92,6 @@ def write_edit(out: str | Path, body, result, before: list[tuple[str, AvatarMaps
     """
     import time
 
-    from diffav.io.atomic import ensure_writable_dir, write_json
-    from diffav.photo.pipeline import write_outputs
-    from diffav.render.backend import set_backend
     from diffav.render.outputs import write_animation
 
     set_backend()
@@ -110,15 +105,12 @@ def write_edit(out: str | Path, body, result, before: list[tuple[str, AvatarMaps
     sheet = report_sheet(before_avatars, maps, avatar, film, "edited")
     frames = []
     if film.views > 0:
-        from diffav.photo.animate import turntable
-
         frames = turntable(avatar, film.views, film.res, film.spp)
     timings["render"] = round(time.perf_counter() - t0, 3)
 
     t0 = time.perf_counter()
     out = ensure_writable_dir(out)
     paths = write_outputs(out, avatar, completion_of(maps), partial_of(maps), maps.fit)
-    from diffav.io.images import write_png
 
     paths["report"] = write_png(out / "report.png", sheet)
     if frames:
