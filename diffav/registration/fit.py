@@ -31,6 +31,7 @@ from diffav.fit.prior import SHAPE_MEAN, PoseSpace
 from diffav.fit.surface import SurfaceTarget, surface_energy
 from diffav.fit.terms import keypoint_energy, laplacian_energy
 from diffav.registration.keypoints import COCO_FLIP
+from diffav.uv import vertex_normals
 
 # Per-vertex weights of the coupling |A - M|^2 by body part (PART_NAMES), relative to 1.
 STIFF_PARTS = {"hand_l": 12.0, "hand_r": 12.0, "foot_l": 4.0, "foot_r": 4.0}
@@ -272,8 +273,6 @@ def _optimise(opt, iters: int, step, shape: torch.Tensor, hist: dict, key: str, 
 def fit_nonrigid(body, space: PoseSpace, fit: ScanFit, target: SurfaceTarget, cfg: ScanFitConfig,
                  keypoints: KeypointTerm | None = None, progress=None) -> ScanFit:
     """Steps 2 and 3 of the module docstring: pose and shape to the surface, then free vertices."""
-    from diffav.uv import vertex_normals
-
     faces = body.faces
     free = fit.free.clone().requires_grad_()
     orient = fit.orient.clone().requires_grad_()

@@ -22,6 +22,9 @@ import numpy as np
 
 from diffav.body.base import COCO17_NAMES
 from diffav.errors import InputError, require
+from diffav.io.images import linear_to_srgb8
+from diffav.io.jsonfile import read_json
+from diffav.render.camera import Camera
 
 # MediaPipe's 33 pose landmarks -> COCO-17 (MediaPipe's left/right are the person's, as COCO's).
 MEDIAPIPE_TO_COCO = (0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28)
@@ -63,8 +66,6 @@ class MediaPipeDetector:
 
 def detect_keypoints(images_linear: list[np.ndarray]) -> np.ndarray:
     """(N, 17, 3) COCO keypoints of each (H, W, 3) linear-RGB render, by MediaPipe."""
-    from diffav.io.images import linear_to_srgb8
-
     det = MediaPipeDetector()
     try:
         return np.stack([det(linear_to_srgb8(img)) for img in images_linear])
@@ -82,10 +83,6 @@ def load_keypoints(path: str | Path, view_names: list[str]):
         (keypoints (N, 17, 3), cameras or None). Without cameras, N = len(view_names) and
         views missing from the file have zero confidence.
     """
-    from diffav.render.camera import Camera
-
-    from diffav.io.jsonfile import read_json
-
     path = Path(path)
     data = read_json(path, "keypoint")
     views = data.get("views") if isinstance(data, dict) else None

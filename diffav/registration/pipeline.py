@@ -16,9 +16,32 @@ from pathlib import Path
 
 import numpy as np
 
+from diffav.body import default_body
+from diffav.body.anny_body import PHENOTYPES
+from diffav.core.labels import GARMENT_LABELS
+from diffav.core.metrics import masked_psnr
 from diffav.errors import InputError
+from diffav.fit.prior import PoseSpace
+from diffav.fit.surface import SurfaceTarget
+from diffav.io.atomic import check_writable_dir, write_json
+from diffav.io.images import linear_to_srgb8, read_image, read_label_map, write_png
+from diffav.nn.parser import GarmentParser, shipped_parser_path
+from diffav.registration import bake, metrics, segment
+from diffav.registration import fit as fitting
+from diffav.registration.closest import MeshQuery
 from diffav.registration.fit import ScanFitConfig
-from diffav.registration.refine import ScanRefineConfig
+from diffav.registration.keypoints import (
+    detect_keypoints,
+    keypoints_json,
+    load_keypoints,
+)
+from diffav.registration.refine import ScanRefineConfig, refine_registration
+from diffav.registration.scan import load_scan
+from diffav.registration.segment import mean_iou
+from diffav.registration.sheet import contact_sheet
+from diffav.registration.views import orbit_cameras, render_views, seg_cameras
+from diffav.registration.writer import write_registered_subject
+from diffav.uv import dilate_map, rasterize_uv
 
 
 @dataclass
@@ -92,8 +115,6 @@ class RegistrationResult:
     contact_sheet: np.ndarray | None = None
 
     def params(self, files: list[str]) -> dict:
-        from diffav.body.anny_body import PHENOTYPES
-
         r = self.report
         return {
             "id": r["id"],
@@ -160,8 +181,6 @@ def read_face_labels(path: str | Path, scan, what: str = "--scan-labels") -> np.
 def _parser_path(cfg: RegisterConfig) -> Path | None:
     """The garment parser's weights: the given ones (which must exist), else the shipped ones
     when they are there."""
-    from diffav.nn.parser import shipped_parser_path
-
     if cfg.parser:
         if not Path(cfg.parser).is_file():
             raise InputError(f"{cfg.parser}: --parser weights not found")
@@ -181,8 +200,6 @@ def _ground_truth(cfg: RegisterConfig) -> Path | None:
 
 
 def _validate(cfg: RegisterConfig) -> None:
-    from diffav.io.atomic import check_writable_dir
-
     if not Path(cfg.scan).exists():
         raise InputError(f"{cfg.scan}: mesh file not found")
     for name, lo, hi in (("uv_res", 16, 8192), ("texture_res", 16, 8192), ("view_res", 64, 2048), ("seg_res", 32, 2048)):
@@ -199,10 +216,6 @@ def _validate(cfg: RegisterConfig) -> None:
 def write_views(folder: Path, views, keypoints: np.ndarray | None = None, keypoint_cameras=None) -> None:
     """Write renders (sRGB PNG) and cameras of views; the keypoints (found in
     ``keypoint_cameras``, default the views' own) as a keypoint JSON beside them."""
-    from diffav.io.atomic import write_json
-    from diffav.io.images import linear_to_srgb8, write_png
-    from diffav.registration.keypoints import keypoints_json
-
     folder.mkdir(parents=True, exist_ok=True)
     for v in views:
         if v.rgb is not None:
@@ -219,18 +232,6 @@ def register_scan(cfg: RegisterConfig) -> RegistrationResult:
         InputError: bad scan (empty, point cloud, absurd scale), no person found, bad options.
     """
     import torch
-
-    from diffav.body import default_body
-    from diffav.core.labels import GARMENT_LABELS
-    from diffav.fit.prior import PoseSpace
-    from diffav.fit.surface import SurfaceTarget
-    from diffav.registration import bake, metrics, segment
-    from diffav.registration import fit as fitting
-    from diffav.registration.closest import MeshQuery
-    from diffav.registration.keypoints import detect_keypoints, load_keypoints
-    from diffav.registration.scan import load_scan
-    from diffav.registration.views import orbit_cameras, render_views, seg_cameras
-    from diffav.registration.writer import write_registered_subject
 
     _validate(cfg)
     f = cfg.fit
@@ -297,8 +298,6 @@ def register_scan(cfg: RegisterConfig) -> RegistrationResult:
         refine_report = None
         with st("refine"):
             if cfg.refine:
-                from diffav.registration.refine import refine_registration
-
                 fit, refine_report = refine_registration(body, space, fit, scan, target, cfg.refinement, progress=st.tick)
             else:
                 skipped["refine"] = "turned off (--no-refine)"
@@ -312,8 +311,6 @@ def register_scan(cfg: RegisterConfig) -> RegistrationResult:
             scan_uv, scan_uv_faces = bake.scan_uvs(scan.vertices, scan.faces, A, faces, uv, uv_faces)
             texture = gt_texture = None
             if scan.has_color:
-                from diffav.io.images import linear_to_srgb8
-
                 texture = bake.bake_texture(scan, scan_query, A, faces, uv, uv_faces, cfg.texture_res)
                 gt_texture = linear_to_srgb8(bake.downsize(texture.texture, cfg.uv_res))
             else:
@@ -336,8 +333,6 @@ def register_scan(cfg: RegisterConfig) -> RegistrationResult:
                 top = int(face_labels.max())
                 names = names if top < len(names) else [f"label_{i}" for i in range(top + 1)]
             elif scan.has_color and parser_path is not None:
-                from diffav.nn.parser import GarmentParser
-
                 images, source = segment.parser_label_images(seg_views, GarmentParser.load(parser_path)), "parser"
                 seg_detail = f"garment parser {parser_path} on {len(seg_views)} views"
             elif scan.has_color:
@@ -371,8 +366,6 @@ def register_scan(cfg: RegisterConfig) -> RegistrationResult:
         sheet = None
         with st("sheet"):
             if cfg.contact_sheet:
-                from diffav.registration.sheet import contact_sheet
-
                 sheet = contact_sheet(scan, A, faces, uv, uv_faces, texture, seg, per_vertex)
 
         report = {
@@ -405,8 +398,6 @@ def register_scan(cfg: RegisterConfig) -> RegistrationResult:
 
 def _labels_at_faces(label_map: np.ndarray, uv: np.ndarray, uv_faces: np.ndarray) -> np.ndarray:
     """(F,) label under each face's UV centroid (nearest labelled texel)."""
-    from diffav.uv import dilate_map
-
     H, W = label_map.shape
     full = dilate_map(label_map, label_map > 0, None)
     c = uv[uv_faces].mean(1)
@@ -420,12 +411,6 @@ def _gt_metrics(gt_dir: Path, scan, body, A, fit, space, texture, gt_texture, se
     labels (gt_segmentation.png, scan_face_labels.npy) are read here only, to score the
     segmentation, never to make it (unless given as --scan-labels)."""
     import torch
-
-    from diffav.core.metrics import masked_psnr
-    from diffav.io.images import read_image, read_label_map
-    from diffav.registration import metrics
-    from diffav.registration.segment import mean_iou
-    from diffav.uv import rasterize_uv
 
     reg = np.load(gt_dir / "registration.npz")
     M = scan.to_world

@@ -19,11 +19,21 @@ import numpy as np
 import torch
 
 from diffav.core.geometry import uniform_laplacian
+from diffav.core.mesh import body_render_mesh
 from diffav.fit.adam import Adam
 from diffav.fit.loop import minimise
 from diffav.fit.surface import SurfaceTarget, surface_energy
 from diffav.fit.terms import laplacian_energy
+from diffav.registration.bake import bake_texture
+from diffav.registration.closest import MeshQuery
 from diffav.registration.fit import ScanFit
+from diffav.registration.metrics import silhouette_iou
+from diffav.registration.views import framing
+from diffav.render.bridge import DiffRenderConfig, DiffRenderer
+from diffav.render.camera import orbit_camera
+from diffav.render.passes import render_rgb
+from diffav.render.scene import RenderScene, RenderSettings, load_preset
+from diffav.uv import vertex_normals
 
 
 @dataclass
@@ -56,9 +66,6 @@ class ScanRefineConfig:
 
 def _targets(scan, cameras, spp: int = 32):
     """Scan renders under the refinement's lighting: (alpha (H, W), rgb (H, W, 3)) per view."""
-    from diffav.render.passes import render_rgb
-    from diffav.render.scene import RenderScene, RenderSettings, load_preset
-
     rs = RenderScene(scan.render_meshes(), cameras[0], load_preset("plain"), RenderSettings(spp=spp),
                      {"type": "path", "max_depth": 3, "hide_emitters": True})  # as the bridge's prb
     out = []
@@ -77,16 +84,6 @@ def refine_registration(body, space, fit: ScanFit, scan, target: SurfaceTarget, 
         after, steps, seconds per step, whether the update was kept).
     """
     import time
-
-    from diffav.core.mesh import body_render_mesh
-    from diffav.registration.bake import bake_texture
-    from diffav.registration.closest import MeshQuery
-    from diffav.registration.metrics import silhouette_iou
-    from diffav.registration.views import framing
-    from diffav.render.bridge import DiffRenderConfig, DiffRenderer
-    from diffav.render.camera import orbit_camera
-    from diffav.render.scene import load_preset
-    from diffav.uv import vertex_normals
 
     faces = body.faces.cpu().numpy()
     uv = body.uv.cpu().numpy().astype(np.float64)

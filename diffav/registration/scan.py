@@ -13,7 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from diffav.core.geometry import Z_UP_TO_Y_UP
+from diffav.core.mesh import RenderMesh
 from diffav.errors import InputError
+from diffav.io.mesh import load_meshes
 
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 # A standing person is this many metres tall along the up axis; anything outside is an absurd
@@ -111,8 +113,6 @@ class InputScan:
 
     def render_meshes(self, name: str = "scan"):
         """The scan as :class:`~diffav.core.mesh.RenderMesh` es, one per colour part."""
-        from diffav.core.mesh import RenderMesh
-
         meshes = []
         for i, p in enumerate(self.parts):
             f = self.faces[p.start : p.stop]
@@ -176,8 +176,6 @@ def load_scan(path: str | Path, units: str = "auto", up: str = "auto") -> InputS
     Raises:
         InputError: missing, unreadable or empty file; a point cloud; an absurd scale.
     """
-    from diffav.io.mesh import load_meshes
-
     path = Path(path)
     if units not in ("auto", *UNITS):
         raise InputError(f"unknown --units {units!r}; choose auto, {', '.join(UNITS)}")

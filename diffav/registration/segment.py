@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from diffav.errors import InputError, require
+from diffav.io.images import linear_to_srgb, read_label_map
 
 SOURCES = ("parser", "scan_labels", "user", "colour-clusters")
 # Depth agreement for a texel to count as seen (metres), and the Potts weight relative to the
@@ -65,16 +66,12 @@ def face_label_images(views, face_labels: np.ndarray) -> list[np.ndarray]:
 def parser_label_images(views, parser) -> list[np.ndarray]:
     """(H, W) int garment label images of the views' colour renders by a
     :class:`~diffav.nn.parser.GarmentParser` (0 off the scan)."""
-    from diffav.io.images import linear_to_srgb
-
     # The parser was trained on sRGB renders (the dataset's rgb.png); the views are linear.
     return [parser.parse(linear_to_srgb(v.rgb), v.mask).astype(np.int64) for v in views]
 
 
 def read_label_images(folder: str | Path, views) -> list[np.ndarray]:
     """User label images ``seg_NNN.png`` for each view (integer ids; 0 = unlabelled)."""
-    from diffav.io.images import read_label_map
-
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"{folder}: --views-labels must be a folder of seg_NNN.png label images")
@@ -96,7 +93,6 @@ def colour_cluster_labels(scan, k: int = CLUSTERS, seed: int = 0) -> np.ndarray:
     import cv2
 
     from diffav.core.colour import srgb_to_lab_np
-    from diffav.io.images import linear_to_srgb
 
     f = np.arange(len(scan.faces))
     cols = scan.face_colors_at(f, np.full((len(f), 3), 1 / 3))

@@ -8,6 +8,12 @@ import math
 
 import numpy as np
 
+from diffav.io.images import linear_to_srgb8, srgb_to_linear
+from diffav.registration.scan import ColorPart
+from diffav.registration.views import framing, render_views
+from diffav.render.camera import orbit_camera
+from diffav.render.outputs import contact_sheet as grid
+
 ERROR_RANGE = 0.02  # metres at the top of the colour map
 TILE = 256
 
@@ -15,8 +21,6 @@ TILE = 256
 def error_colors(distance: np.ndarray, top: float = ERROR_RANGE) -> np.ndarray:
     """(N, 3) linear RGB viridis colours of distances (metres), saturating at ``top``."""
     import cv2
-
-    from diffav.io.images import srgb_to_linear
 
     x = (np.clip(np.asarray(distance) / top, 0, 1) * 255).astype(np.uint8)
     bgr = cv2.applyColorMap(x[:, None], cv2.COLORMAP_VIRIDIS)[:, 0]
@@ -34,11 +38,6 @@ def contact_sheet(scan, reg_vertices, faces, uv, uv_faces, texture, seg, scan_di
     """
     from dataclasses import replace
 
-    from diffav.io.images import linear_to_srgb8
-    from diffav.registration.scan import ColorPart
-    from diffav.registration.views import framing, render_views
-    from diffav.render.camera import orbit_camera
-    from diffav.render.outputs import contact_sheet as grid
     from diffav.uv import colorize_labels
 
     rig = framing(scan.vertices, margin=0.1)

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from diffav.render.camera import Camera, RigConfig, orbit_camera
+from diffav.render.passes import render_rgb, render_surface
+from diffav.render.scene import RenderScene, RenderSettings, load_preset
 
 # The 20 segmentation views alternate between these two rings (radians), as in the dataset
 # builder: from above sees shoulders, feet and the crown; from below sees under arms and chin.
@@ -71,9 +73,6 @@ def render_views(scan, cameras: list[Camera], spp: int = 16, rgb: bool = True, p
         spp: samples per pixel of the colour pass.
         rgb: path trace colour too (else surface passes only).
     """
-    from diffav.render.passes import render_rgb, render_surface
-    from diffav.render.scene import RenderScene, RenderSettings, load_preset
-
     meshes = scan.render_meshes()
     offsets = np.cumsum([0] + [p.stop - p.start for p in scan.parts])
     rs = RenderScene(meshes, cameras[0], load_preset(preset), RenderSettings(spp=spp))
