@@ -15,8 +15,13 @@ from typing import Annotated, Literal
 
 import tyro
 
+from diffav.cli.common import run_cli
 from diffav.completion.methods import BASELINE_COMPLETIONS, LEARNT_COMPLETIONS
-from diffav.photo.pipeline import PhotoAvatarConfig
+from diffav.errors import InputError
+from diffav.io.atomic import check_writable_dir
+from diffav.photo.batch import batch_configs, run_batch_parallel, write_batch_summary
+from diffav.photo.inputs import check_photo_file
+from diffav.photo.pipeline import PhotoAvatarConfig, format_summary, run_photo_avatar
 
 # --completion's choices, from where the methods are declared (completion.methods): the
 # networks' and the baselines', spelt with dashes; the underscore spelling the job has always
@@ -58,9 +63,6 @@ def job_config(cmd: AvatarCommand, photo: str) -> PhotoAvatarConfig:
 
 
 def avatar_command(cmd: AvatarCommand) -> int:
-    from diffav.errors import InputError
-    from diffav.photo.pipeline import format_summary, run_photo_avatar
-
     if isinstance(cmd.jobs, bool) or not isinstance(cmd.jobs, int) or cmd.jobs < 1:
         raise InputError(f"--jobs must be a positive integer, got {cmd.jobs!r}")
     photos = list(cmd.photos)
@@ -74,9 +76,6 @@ def avatar_command(cmd: AvatarCommand) -> int:
 def _check_files_first(out: str, photos: list[str]) -> None:
     """A bad --out or a missing or unreadable photo: one line now, before any option's check
     can import torch (a --completion baseline's does) and before the job's bar is drawn."""
-    from diffav.io.atomic import check_writable_dir
-    from diffav.photo.inputs import check_photo_file
-
     check_writable_dir(out)
     for p in photos:
         check_photo_file(p)
@@ -84,13 +83,6 @@ def _check_files_first(out: str, photos: list[str]) -> None:
 
 def _batch(cmd: AvatarCommand, photos: list[str]) -> int:
     import time
-
-    from diffav.photo.batch import (
-        batch_configs,
-        run_batch_parallel,
-        write_batch_summary,
-    )
-    from diffav.photo.pipeline import format_summary
 
     t0 = time.perf_counter()
     cfgs = batch_configs(job_config(cmd, photos[0]), photos)  # every check before any work
@@ -124,8 +116,6 @@ def _batch(cmd: AvatarCommand, photos: list[str]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Exit 0 when the avatar was written, 2 on bad input (one line), 1 on a system error."""
-    from diffav.cli.common import run_cli
-
     return run_cli(AvatarCommand, avatar_command, argv, "diffav avatar", "rerun the same command to start again")
 
 

@@ -9,6 +9,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from diffav.cli.common import run_cli
+from diffav.errors import InputError
+from diffav.io.atomic import ensure_writable_dir, write_json
+from diffav.io.images import read_image, read_label_map, write_exr, write_png
 
 _NAMES = {"texture": "partial_texture.png", "visibility": "visibility.png", "segmentation": "partial_segmentation.png"}
 
@@ -37,8 +40,6 @@ class CompleteConfig:
 
     def input_paths(self) -> dict[str, Path]:
         """{texture, visibility, segmentation: file}; InputError when one has no source."""
-        from diffav.errors import InputError
-
         paths = {}
         for key, name in _NAMES.items():
             given = getattr(self, key)
@@ -55,16 +56,12 @@ def _complete(cfg: CompleteConfig) -> int:
     import numpy as np
 
     from diffav.completion.model import Completer, numpy_hwc
-    from diffav.io.atomic import ensure_writable_dir, write_json
-    from diffav.io.images import read_image, read_label_map, write_exr, write_png
 
     paths = cfg.input_paths()
     tex = read_image(paths["texture"])
     vis = read_image(paths["visibility"])[..., 0] > 0.5
     seg = read_label_map(paths["segmentation"])
     if tex.shape[-1] not in (3, 4):
-        from diffav.errors import InputError
-
         raise InputError(f"{paths['texture']}: a partial texture needs 3 colour channels, got {tex.shape[-1]}")
     t0 = time.perf_counter()
     completer = Completer.load(cfg.model)

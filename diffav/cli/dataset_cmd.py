@@ -12,9 +12,12 @@ import sys
 from dataclasses import dataclass, field, fields
 from typing import Literal
 
-from diffav.data.dataset.config import BuildConfig, RunOptions
+from diffav.cli.common import run_cli
+from diffav.data.dataset.config import BuildConfig, RunOptions, parse_shard
 from diffav.data.dataset.product import ProductConfig
+from diffav.data.dataset.run import build_dataset, format_summary
 from diffav.errors import InputError
+from diffav.photo.product_data import build_product_dataset, format_product_summary
 
 
 # The options are the fields of the library's BuildConfig (what is written) and RunOptions (how
@@ -40,8 +43,6 @@ class DatasetBuildConfig(RunOptions, BuildConfig):
 
     def options(self, **overrides) -> tuple[BuildConfig, RunOptions]:
         """(BuildConfig, RunOptions), each checked; ``overrides`` replace BuildConfig fields."""
-        from diffav.data.dataset.config import parse_shard
-
         build = BuildConfig(**{**{f.name: getattr(self, f.name) for f in fields(BuildConfig)}, **overrides})
         run = {f.name: getattr(self, f.name) for f in fields(RunOptions)}
         return build.validate(), RunOptions(**{**run, "shard": parse_shard(self.shard)}).validate()
@@ -54,13 +55,9 @@ def run_dataset_build(cfg: DatasetBuildConfig, **overrides) -> dict:
     Raises:
         InputError: a bad option, a missing or empty scan folder, an unwritable output folder.
     """
-    from diffav.data.dataset.run import build_dataset
-
     if not cfg.out:
         raise InputError("give the output folder: diffav dataset build --out DIR")
     if cfg.mode == "product":
-        from diffav.photo.product_data import build_product_dataset
-
         if cfg.scans:
             raise InputError("--scans is not used by --mode product (it photographs generated subjects)")
         _, run = cfg.options(**overrides)
@@ -75,11 +72,8 @@ def dataset_build_command(cfg: DatasetBuildConfig) -> int:
     """Run the build and print the summary. Exit code 1 when a subject (sample) failed, else 0."""
     summary = run_dataset_build(cfg)
     if cfg.mode == "product":
-        from diffav.photo.product_data import format_product_summary
-
         print(format_product_summary(summary))
         return 1 if summary["this_run"]["failed"] else 0
-    from diffav.data.dataset.run import format_summary
 
     print(format_summary(summary))
     return 1 if summary["subjects"]["failed"] else 0
@@ -87,8 +81,6 @@ def dataset_build_command(cfg: DatasetBuildConfig) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Standalone entry point (``python -m diffav.cli.dataset_cmd``); errors as ``diffav`` prints them."""
-    from diffav.cli.common import run_cli
-
     return run_cli(
         DatasetBuildConfig, dataset_build_command, argv, "diffav dataset build",
         "finished subjects are kept, rerun the same command to resume",

@@ -14,6 +14,14 @@ from typing import Annotated, Union
 
 import tyro
 
+from diffav.cli.common import run_cli
+from diffav.edit.animate import length_frames
+from diffav.edit.folder import check_same_resolution, garment_label, read_avatar
+from diffav.edit.length import check_length
+from diffav.errors import InputError
+from diffav.io.atomic import check_writable_dir
+from diffav.io.images import read_image
+
 
 @dataclass
 class _EditOutput:
@@ -82,9 +90,6 @@ class EditLength(_EditOutput):
 
 
 def _check_output(cfg: _EditOutput) -> None:
-    from diffav.errors import InputError
-    from diffav.io.atomic import check_writable_dir
-
     for name in ("res", "spp"):
         if getattr(cfg, name) <= 0:
             raise InputError(f"--{name} must be positive, got {getattr(cfg, name)}")
@@ -94,9 +99,6 @@ def _check_output(cfg: _EditOutput) -> None:
 
 
 def _read_sample(path: str):
-    from diffav.errors import InputError
-    from diffav.io.images import read_image
-
     if not path:
         raise InputError("give the texture sample: --sample IMAGE")
     img = read_image(path)
@@ -112,8 +114,6 @@ def edit_command(cfg) -> int:
     from diffav.body import default_body
     from diffav.completion.model import Completer, shipped_models_dir
     from diffav.edit import ops
-    from diffav.edit.folder import check_same_resolution, garment_label, read_avatar
-    from diffav.edit.length import check_length
     from diffav.edit.writer import FilmSettings, write_edit
     from diffav.fit.loop import torch_threads
 
@@ -138,12 +138,8 @@ def edit_command(cfg) -> int:
         sleeve = None if cfg.sleeve is None else check_length(cfg.sleeve, "sleeve")
         legs = None if cfg.legs is None else check_length(cfg.legs, "legs")
         if sleeve is None and legs is None:
-            from diffav.errors import InputError
-
             raise InputError("give --sleeve and/or --legs (0: none, 1: to the wrist or ankle)")
         if cfg.animate and cfg.frames < 2:
-            from diffav.errors import InputError
-
             raise InputError(f"--frames must be at least 2, got {cfg.frames}")
         _check_output(cfg)
         before = [("before", av)]
@@ -166,8 +162,6 @@ def edit_command(cfg) -> int:
         timings["edit"] = round(time.perf_counter() - t0, 3)
         film = FilmSettings(cfg.views, cfg.res, cfg.spp)
         if isinstance(cfg, EditLength) and cfg.animate:
-            from diffav.edit.animate import length_frames
-
             t0 = time.perf_counter()
             extra = length_frames(av, sleeve, legs, completer, length_model, body, film, cfg.frames)
             timings["animate"] = round(time.perf_counter() - t0, 3)
@@ -180,8 +174,6 @@ def edit_command(cfg) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Exit 0 when the edited avatar was written, 2 on bad input (one line, nothing written), 1 on a system error."""
-    from diffav.cli.common import run_cli
-
     cmds = Union[  # noqa: UP007 -- tyro reads the Union's subcommands
         Annotated[EditTexture, tyro.conf.subcommand("texture")],
         Annotated[EditSwap, tyro.conf.subcommand("swap")],

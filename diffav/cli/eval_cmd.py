@@ -10,6 +10,10 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from diffav.cli.common import run_cli
+from diffav.errors import InputError
+from diffav.io.atomic import check_writable_dir, ensure_writable_dir, write_json
+
 JSON_NAME = "eval_completion.json"
 PNG_NAME = "eval_completion.png"
 
@@ -40,9 +44,6 @@ class EvalCompletionConfig:
         """Raise InputError (one line, naming the option) for a bad value or an unwritable
         output folder; return self. The dataset, the models and --max-samples are checked where
         they are read."""
-        from diffav.errors import InputError
-        from diffav.io.atomic import check_writable_dir
-
         if self.sheet_samples < 0:
             raise InputError(f"--sheet-samples must be >= 0, got {self.sheet_samples}")
         check_writable_dir(self.out)
@@ -57,7 +58,6 @@ def run_eval_completion(cfg: EvalCompletionConfig) -> dict:
         InputError: a missing or bad dataset or model, an unwritable output folder, a bad option.
     """
     from diffav.completion.evaluate import evaluate_completion
-    from diffav.io.atomic import ensure_writable_dir, write_json
 
     out = Path(cfg.validate().out)
     result = evaluate_completion(
@@ -81,8 +81,6 @@ def eval_completion_command(cfg: EvalCompletionConfig) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Standalone entry point (``python -m diffav.cli.eval_cmd``); errors as ``diffav`` prints them."""
-    from diffav.cli.common import run_cli
-
     return run_cli(
         EvalCompletionConfig, eval_completion_command, argv, "diffav eval completion",
         "nothing was written; rerun the same command",

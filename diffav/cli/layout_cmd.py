@@ -14,6 +14,13 @@ from typing import Annotated
 import tyro
 
 from diffav.cli.common import run_cli
+from diffav.edit.layout import (
+    export_layout,
+    import_texture,
+    write_imported_avatar,
+    write_layout_export,
+)
+from diffav.errors import InputError
 
 _AVATAR = "avatar folder written by 'diffav avatar' or 'diffav edit'."
 
@@ -63,15 +70,11 @@ class ImportTextureConfig(_Correspondence):
 
 
 def _need(value: str, what: str) -> None:
-    from diffav.errors import InputError
-
     if not value:
         raise InputError(f"give {what}")
 
 
 def _export(cfg: ExportLayoutConfig) -> int:
-    from diffav.edit.layout import export_layout, write_layout_export
-
     _need(cfg.avatar, "the avatar folder: diffav export AVATAR_DIR --layout TARGET.obj --out DIR")
     _need(cfg.layout, "the target mesh: --layout TARGET.obj")
     res = export_layout(cfg.avatar, cfg.layout, cfg.size, cfg.max_distance, cfg.min_coverage, cfg.pose)
@@ -85,7 +88,6 @@ def _export(cfg: ExportLayoutConfig) -> int:
 
 
 def _import(cfg: ImportTextureConfig) -> int:
-    from diffav.edit.layout import import_texture, write_imported_avatar
     from diffav.fit.loop import torch_threads
 
     _need(cfg.texture, "the texture: diffav import-texture TEXTURE --layout SOURCE.obj AVATAR_DIR --out DIR")

@@ -11,7 +11,8 @@ from typing import Annotated, Union
 import tyro
 
 from diffav.cli.common import parse, run_guarded, setup_logging
-from diffav.demo import DemoSettings
+from diffav.demo import DemoSettings, format_summary, run_demo
+from diffav.render.backend import set_backend
 from diffav.render_job import RenderJobConfig
 
 _MESH_HELP = (
@@ -43,15 +44,11 @@ def _render(cfg: RenderJobConfig) -> int:
 
 
 def _demo(cfg: DemoSettings) -> int:
-    from diffav.demo import format_summary, run_demo
-
     print(format_summary(run_demo(cfg), cfg.out))
     return 0
 
 
 def _info(cfg: InfoConfig) -> int:
-    from diffav.render.backend import set_backend
-
     b = set_backend(allow_scalar=True)
     print(f"mitsuba variant: {b.variant} (device {b.device}, differentiable {b.differentiable})")
     if b.llvm_path:

@@ -12,7 +12,9 @@ from typing import Annotated
 
 import tyro
 
-from diffav.registration.pipeline import RegisterConfig
+from diffav.cli.common import run_cli
+from diffav.errors import InputError
+from diffav.registration.pipeline import RegisterConfig, register_scan
 
 _SCAN_HELP = "the scan: any mesh trimesh reads (OBJ+MTL with a texture, PLY with vertex colours, GLB)."
 
@@ -52,9 +54,6 @@ def format_summary(result) -> str:
 
 
 def register_command(cfg: RegisterConfig) -> int:
-    from diffav.errors import InputError
-    from diffav.registration.pipeline import register_scan
-
     if not cfg.scan:
         raise InputError("give the scan to register: diffav register SCAN --out DIR")
     print(format_summary(register_scan(cfg)))
@@ -64,8 +63,6 @@ def register_command(cfg: RegisterConfig) -> int:
 def main(argv: list[str] | None = None) -> int:
     """``python -m diffav.cli.register_cmd SCAN --out DIR [...]``: exit 0 on success, 2 on bad
     input (one line naming the problem)."""
-    from diffav.cli.common import run_cli
-
     return run_cli(RegisterCommand, register_command, argv, "diffav register", "rerun the same command to start again")
 
 

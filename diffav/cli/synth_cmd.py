@@ -9,7 +9,10 @@ from __future__ import annotations
 import sys
 from dataclasses import asdict, dataclass
 
+from diffav.cli.common import run_cli
+from diffav.data.synth.config import PRESETS
 from diffav.errors import InputError
+from diffav.io.atomic import check_writable_dir
 
 
 @dataclass
@@ -43,9 +46,6 @@ class SynthScansConfig:
     def validate(self) -> SynthScansConfig:
         """Raise InputError (one line, naming the option) for a bad value or an unwritable
         output folder; return self."""
-        from diffav.data.synth.config import PRESETS
-        from diffav.io.atomic import check_writable_dir
-
         if self.n < 0:
             raise InputError(f"--n must be >= 0, got {self.n}")
         if self.start < 0:
@@ -98,8 +98,6 @@ def synth_scans_command(cfg: SynthScansConfig) -> int:
 def main(argv: list[str] | None = None) -> int:
     """``python -m diffav.cli.synth_cmd [--n N --seed S --out DIR ...]``: exit 0 when every
     subject was written, 1 when some failed, 2 on bad options."""
-    from diffav.cli.common import run_cli
-
     return run_cli(
         SynthScansConfig, synth_scans_command, argv, "diffav synth scans",
         "finished subjects are kept, rerun the same command to resume",

@@ -22,9 +22,11 @@ from typing import Annotated
 
 import tyro
 
+from diffav.cli.common import parse, run_guarded, setup_logging
 from diffav.completion.presets import PRESETS, preset
 from diffav.completion.stages import STAGES
 from diffav.completion.training import TrainConfig
+from diffav.errors import InputError
 
 RESUME_HINT = "the last checkpoint is kept; rerun the same command to resume"
 
@@ -73,8 +75,6 @@ def command_type():
 def parse_overrides(items: list[str]) -> dict:
     """["NAME=VALUE", ...] -> {NAME: value}; values are Python literals, else plain strings (paths).
     What the deprecated ``--set`` takes (train/train_length.py still does)."""
-    from diffav.errors import InputError
-
     out = {}
     for item in items:
         if "=" not in item:
@@ -104,8 +104,6 @@ def _take(argv: list[str], flag: str) -> tuple[list[str], list[str]]:
 def legacy_options(argv: list[str]) -> tuple[list[str], dict]:
     """Rewrite ``STAGE --config PRESET`` as ``PRESET`` and take out ``--set NAME=VALUE``
     (returned as overrides), each with a deprecation line on stderr."""
-    from diffav.errors import InputError
-
     argv, configs = _take(argv, "--config")
     argv, sets = _take(argv, "--set")
     if configs:
@@ -127,9 +125,7 @@ def legacy_options(argv: list[str]) -> tuple[list[str], dict]:
 
 
 def _train(argv: list[str]) -> int:
-    from diffav.cli.common import parse
     from diffav.completion.training import train_stage, with_overrides
-    from diffav.errors import InputError
 
     argv, overrides = legacy_options(argv)
     if argv and not argv[0].startswith("-") and argv[0] not in stage_presets():
@@ -150,8 +146,6 @@ def _train(argv: list[str]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Exit 0 when trained, 2 on bad input (one line), 130 when interrupted."""
-    from diffav.cli.common import run_guarded, setup_logging
-
     setup_logging()
     return run_guarded(_train, list(sys.argv[1:] if argv is None else argv), RESUME_HINT)
 

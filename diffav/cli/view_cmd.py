@@ -11,7 +11,9 @@ from typing import Annotated
 
 import tyro
 
+from diffav.avatar.viewer import write_viewer
 from diffav.cli.common import run_cli
+from diffav.errors import InputError
 
 
 @dataclass
@@ -29,9 +31,6 @@ class ViewConfig:
 
 
 def _view(cfg: ViewConfig) -> int:
-    from diffav.avatar.viewer import write_viewer
-    from diffav.errors import InputError
-
     if not cfg.avatar:
         raise InputError("give the avatar folder: diffav view AVATAR_DIR")
     path = write_viewer(cfg.avatar, cfg.out)
