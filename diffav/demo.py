@@ -49,7 +49,22 @@ from pathlib import Path
 
 import numpy as np
 
-from diffav.errors import InputError
+from diffav.avatar.rerender import lit_scene, render_view
+from diffav.core.mesh import body_render_mesh
+from diffav.core.seeds import stable_seed
+from diffav.data.synth.config import get_preset
+from diffav.errors import InputError, MissingDependencyError
+from diffav.io.atomic import (
+    check_writable_dir,
+    ensure_writable_dir,
+    json_safe,
+    write_json,
+)
+from diffav.io.images import linear_to_srgb8, srgb_to_linear, to_uint8, write_png
+from diffav.io.mesh import bounds
+from diffav.photo.inputs import BODY25_TO_KEYPOINTS
+from diffav.photo.pipeline import PhotoAvatarConfig, Stages, photo_avatar
+from diffav.photo.report import grid, sheet_rows
 
 # The novel-view protocol lives in the library (diffav.photo.views), where the benchmarks share it.
 from diffav.photo.views import (  # noqa: F401
@@ -60,6 +75,11 @@ from diffav.photo.views import (  # noqa: F401
     turned_views,
     uv_metrics,
 )
+from diffav.render.backend import set_backend
+from diffav.render.camera import orbit_camera
+from diffav.render.framing import FRONTAL_MARGIN, ORBIT_ELEVATION, framing
+from diffav.render.lighting import random_appearance
+from diffav.render.scene import load_preset
 
 STAGES = ("subject", "photo", "inputs", "avatar", "truth views", "report")
 MODES = {False: "as a user", True: "oracle"}
@@ -150,9 +170,6 @@ def run_demo(cfg: DemoSettings) -> dict:
     """
     from diffav.body import default_body
     from diffav.completion.model import Completer, shipped_models_dir
-    from diffav.io.atomic import check_writable_dir, ensure_writable_dir
-    from diffav.photo.pipeline import PhotoAvatarConfig, Stages, photo_avatar
-    from diffav.render.backend import set_backend
 
     t_start = time.perf_counter()
     cfg.validate()
@@ -161,8 +178,6 @@ def run_demo(cfg: DemoSettings) -> dict:
         from diffav.photo.detect import mediapipe_available
 
         if not mediapipe_available():
-            from diffav.errors import MissingDependencyError
-
             raise MissingDependencyError("the demo finds the person in its photo with MediaPipe: pip install 'diffav[photo]' "
                                          "(mediapipe==0.10.14), or run 'diffav demo --oracle' to give it the ground truth")
     timings: dict[str, float] = {}
@@ -206,10 +221,7 @@ def run_demo(cfg: DemoSettings) -> dict:
 
 def synthetic_subject(body, cfg: DemoSettings):
     """The synthetic subject and its scan as a render mesh (textured, labelled in body UV)."""
-    from diffav.core.mesh import body_render_mesh
-    from diffav.data.synth.config import get_preset
     from diffav.data.synth.generate import generate_subject
-    from diffav.io.images import srgb_to_linear
 
     subj = generate_subject(body, cfg.seed, cfg.index, get_preset("default"), uv_res=cfg.gt_uv_res, texture_res=cfg.scan_texture_res)
     s = subj.scan
@@ -234,15 +246,6 @@ class DemoPhoto:
 def render_photo(scan_mesh, cfg: DemoSettings) -> DemoPhoto:
     """The subject's photo: path traced at ``cfg.res`` under random studio light (as the
     dataset's frontal views), from ``cfg.yaw``, framed like the dataset's frontal views."""
-    from diffav.avatar.rerender import lit_scene, render_view
-    from diffav.core.seeds import stable_seed
-    from diffav.io.images import linear_to_srgb8
-    from diffav.io.mesh import bounds
-    from diffav.render.camera import orbit_camera
-    from diffav.render.framing import FRONTAL_MARGIN, ORBIT_ELEVATION, framing
-    from diffav.render.lighting import random_appearance
-    from diffav.render.scene import load_preset
-
     rig = replace(framing(*bounds([scan_mesh]), fov=40.0), margin=FRONTAL_MARGIN, elevation=ORBIT_ELEVATION)
     cam = orbit_camera(math.radians(cfg.yaw), cfg.res, cfg.res, rig, "photo")
     app = random_appearance(load_preset("studio"), stable_seed(cfg.seed, cfg.index, "demo-photo"))
@@ -262,8 +265,6 @@ def true_joints(body, subj) -> np.ndarray:
 def body25_json(keypoints: np.ndarray) -> dict:
     """(23, 3) keypoints as an OpenPose BODY_25 person (the one layout ``--keypoints`` reads that
     holds the feet too); BODY_25's neck and mid-hip, which the body has not, stay 0."""
-    from diffav.photo.inputs import BODY25_TO_KEYPOINTS
-
     rows = np.zeros((25, 3))
     rows[list(BODY25_TO_KEYPOINTS)] = keypoints
     return {"people": [{"pose_keypoints_2d": np.round(rows, 3).ravel().tolist()}]}
@@ -272,9 +273,6 @@ def body25_json(keypoints: np.ndarray) -> dict:
 def write_inputs(out: Path, body, subj, photo: DemoPhoto, cfg: DemoSettings) -> tuple[dict, dict]:
     """Write ``photo.png`` and, with ``cfg.oracle``, the ground truth as a user's annotation
     files. Returns the photo job's options for them (none as a user) and the files by kind."""
-    from diffav.io.atomic import write_json
-    from diffav.io.images import write_png
-
     files = {"photo": write_png(out / "photo.png", photo.srgb8)}
     if not cfg.oracle:
         return {}, files
@@ -311,9 +309,6 @@ def _inputs(job: dict) -> dict:
 
 
 def _report(out: Path, cfg: DemoSettings, subj, photo: DemoPhoto, result, novel, alignment, uv, files, timings, t_start) -> dict:
-    from diffav.io.atomic import json_safe, write_json
-    from diffav.io.images import write_png
-
     job = result.report
     jm = job["metrics"]
     mode = MODES[cfg.oracle]
@@ -374,9 +369,6 @@ def report_sheet(report: dict, result, novel: list[dict]) -> np.ndarray:
     """(H, W, 3) uint8: a title naming the mode and where the inputs came from; the photo job's
     rows (photo with keypoints and mask, re-render, error; partial texture, avatar texture,
     segmentation); then the ground truth and the avatar from each novel camera."""
-    from diffav.io.images import to_uint8
-    from diffav.photo.report import grid, sheet_rows
-
     def db(x):
         return "inf" if not math.isfinite(x) else f"{x:.1f} dB"
 

@@ -16,14 +16,24 @@ from typing import Literal
 
 import numpy as np
 
-from diffav.errors import InputError
+from diffav.core.mesh import body_render_mesh
+from diffav.errors import InputError, require
 from diffav.io.atomic import (
     check_writable_dir,
     ensure_writable_dir,
     remove_temporaries,
     write_json,
 )
-from diffav.io.images import write_png
+from diffav.io.images import read_image, read_label_map, write_png
+from diffav.io.mesh import bounds, load_meshes, read_texture
+from diffav.render.camera import RIGS, RigConfig, load_user_cameras, make_rig
+from diffav.render.passes import (
+    SURFACE_PASSES,
+    parse_passes,
+    render_rgb,
+    render_surface,
+)
+from diffav.render.scene import RenderScene, RenderSettings, load_preset
 
 log = logging.getLogger(__name__)
 
@@ -99,8 +109,6 @@ def _parse_background(bg: str | None):
             raise InputError(f"background '{bg}': values must be finite and non-negative")
         return rgb
     if Path(bg).suffix:
-        from diffav.io.images import read_image
-
         read_image(bg)  # fail now, not after the mesh is loaded
         return bg
     raise InputError(f"background '{bg}': give 'r,g,b' in [0, 1], 'gradient' or an image path")
@@ -108,9 +116,6 @@ def _parse_background(bg: str | None):
 
 def _validate(cfg: RenderJobConfig) -> tuple[str, ...]:
     """Cheap checks of every option, before any mesh is loaded. Returns the passes."""
-    from diffav.render.camera import RIGS
-    from diffav.render.passes import parse_passes
-
     passes = parse_passes(cfg.passes)
     for name in ("res", "spp", "views", "fps"):
         value = getattr(cfg, name)
@@ -141,8 +146,6 @@ def _validate(cfg: RenderJobConfig) -> tuple[str, ...]:
         if not mp.is_file():
             raise InputError(f"{mp}: is a folder, not a mesh file")
     if cfg.animation == "mp4":
-        from diffav.errors import require
-
         require("imageio_ffmpeg", "video", "MP4 output", "imageio-ffmpeg")
     return passes
 
@@ -156,7 +159,6 @@ def default_body_meshes(texture_res: int = 1024, seed: int = 0):
         ([RenderMesh], info dict).
     """
     from diffav.body import default_body
-    from diffav.core.mesh import body_render_mesh
     from diffav.uv.textures import procedural_body_texture
 
     body = default_body()
@@ -185,9 +187,6 @@ def run_render(cfg: RenderJobConfig) -> dict:
         InputError: a bad option or input file (nothing is written then).
         MissingDependencyError: ``animation="mp4"`` without ``imageio-ffmpeg``.
     """
-    from diffav.io.images import read_image, read_label_map
-    from diffav.io.mesh import bounds, load_meshes, read_texture
-    from diffav.render.camera import RigConfig, make_rig
     from diffav.render.outputs import (
         as_rgb8,
         contact_sheet,
@@ -197,8 +196,6 @@ def run_render(cfg: RenderJobConfig) -> dict:
         write_animation,
         write_view,
     )
-    from diffav.render.passes import SURFACE_PASSES, render_rgb, render_surface
-    from diffav.render.scene import RenderScene, RenderSettings, load_preset
 
     t_start = time.perf_counter()
     passes = _validate(cfg)
@@ -206,7 +203,6 @@ def run_render(cfg: RenderJobConfig) -> dict:
     bg = _parse_background(cfg.background)
     if bg is not None:
         preset.background = bg
-    from diffav.render.camera import load_user_cameras
 
     user_cams = load_user_cameras(cfg.camera, cfg.res) if cfg.rig == "camera" else None
     texture = read_texture(cfg.texture) if cfg.texture is not None else None
