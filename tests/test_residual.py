@@ -197,7 +197,9 @@ def test_completion_learned_in_the_photo_job(tiny_models, ctx64, tmp_path, monke
     prior, _ = residual_maps(partial.texture, seen, labels, ctx64)
     assert np.array_equal(out.segmentation.numpy(), labels)
     lay = ctx64.layout
-    assert np.abs(out.texture.permute(1, 2, 0).numpy()[lay] - prior[lay]).max() < 1e-6
+    # (the seen texels are the photo's times a gain of 1: the untrained output there is the photo)
+    assert np.abs(out.texture.permute(1, 2, 0).numpy()[lay] - prior[lay]).max() < 1e-4
+    assert out.photo_gain.shape == (ctx64.num_labels, 3) and np.allclose(out.photo_gain[4], 1.0, atol=1e-3)
     PhotoAvatarConfig(photo="x.png", out=str(tmp_path / "o"), completion="learned").validate()
     with pytest.raises(InputError, match="--completion must be one of"):
         PhotoAvatarConfig(photo="x.png", out=str(tmp_path / "o"), completion="learnt").validate()

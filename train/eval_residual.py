@@ -98,6 +98,16 @@ def main(argv=None) -> int:
            "model": str(file), "model_steps": model.meta.get("steps"), "texture": mean_tree(scores),
            "learned_seconds_median": float(np.median(secs)),
            "per_sample_unseen_psnr": {k: [s[k]["invisible"]["psnr"] for s in scores] for k in scores[0]}}
+    # Paired per subject (the mean over its views): learned minus each other method, with a
+    # percentile bootstrap 95 % interval over subjects.
+    from diffav.photo.views import paired_bootstrap
+
+    subj = [ds.samples[i].get("subject") for i in idx]
+    per = res["per_sample_unseen_psnr"]
+    names = sorted(set(subj), key=subj.index)
+    mean_of = lambda k, s: float(np.mean([v for v, t in zip(per[k], subj) if t == s]))  # noqa: E731
+    res["paired_unseen_psnr"] = {f"learned-{k}": paired_bootstrap([mean_of("learned", s) - mean_of(k, s) for s in names])
+                                 for k in per if k != "learned"}
     print(f"{len(idx)} samples ({res['subjects']} subjects) of {a.data}; {file} at {model.meta.get('steps')} steps; "
           f"learned {res['learned_seconds_median']:.3f} s per subject (median)")
     print(f"{'method':10s} {'region':10s} {'L1':>8s} {'PSNR dB':>8s} {'SSIM':>8s} {'ΔE00':>6s}")
@@ -106,6 +116,8 @@ def main(argv=None) -> int:
             r = per[region]
             de = f"{r['delta_e00']:6.2f}" if "delta_e00" in r else ""
             print(f"{m:10s} {region:10s} {r['l1']:8.4f} {r['psnr']:8.2f} {r['ssim']:8.3f} {de}")
+    for k, b in res["paired_unseen_psnr"].items():
+        print(f"{k}: unseen PSNR {b['mean']:+.2f} dB per subject, 95 % interval [{b['low']:+.2f}, {b['high']:+.2f}] ({b['n']} subjects)")
     if a.out:
         Path(a.out).mkdir(parents=True, exist_ok=True)
         (Path(a.out) / "eval_residual.json").write_text(json.dumps(res, indent=1))

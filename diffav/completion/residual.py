@@ -162,11 +162,23 @@ def learned_completion(completer, model: StageModel, partial_texture: torch.Tens
     """``--completion learned``: partial_texture (3, R, R) in [0, 1], visibility (R, R) or
     (1, R, R), partial labels (R, R) -> a :class:`~diffav.completion.model.Completion` whose
     labels are the segmentation network's with the seen labels kept, its texture the model's
-    correction of the prior on them, its displacement the displacement network's on those labels."""
+    correction of the prior on them on the unseen texels and the photo's colours times a grey
+    per-label gain on the seen ones, its ``photo_gain`` that gain (L, 3), its displacement the
+    displacement network's on those labels.
+
+    The model is trained against albedo, so on the seen texels its output is the photo without
+    the photo's light; the photo's own colours, pasted there later at full resolution, get the
+    gain that takes them to that level (guided's :func:`~diffav.completion.guided.label_gains`,
+    target "seen"), so the seen and the invented texels of a garment meet without a seam."""
+    from diffav.completion.guided import GuideConfig, apply_gain, label_gains
+
     net = completer.complete(partial_texture, visibility, partial_segmentation, source=source, displacement=False)
     ctx = completer.ctx
     part = partial_texture.detach().float().permute(1, 2, 0).numpy()
-    seen = visibility.detach().float().reshape(ctx.resolution, ctx.resolution).numpy() > 0.5
+    seen = (visibility.detach().float().reshape(ctx.resolution, ctx.resolution).numpy() > 0.5) & ctx.layout
     labels = seen_labels(net.segmentation.numpy(), partial_segmentation.numpy(), seen, ctx.layout)
     tex, _, _ = learned_texture(model, part, seen, labels, ctx)
-    return completer.with_maps(torch.from_numpy(tex).permute(2, 0, 1).contiguous(), torch.from_numpy(labels))
+    gcfg = GuideConfig(prior_network=False)
+    table = label_gains(tex, part, seen, labels, ctx.layout, ctx.num_labels, gcfg.min_seen, target="seen", pooled=gcfg.pooled_gains)
+    tex[seen] = apply_gain(part, table[labels])[seen]
+    return completer.with_maps(torch.from_numpy(tex).permute(2, 0, 1).contiguous(), torch.from_numpy(labels), photo_gain=table)
