@@ -273,7 +273,7 @@ def test_closed_form_body_terms_match_the_full_forward(body, body64, dtype):
     ref = body(pose=pose, shape=shape, offsets=off)
     v, j = KeypointModel(body).with_vertices(pose, shape, off)
     assert float((ref.vertices - v).detach().abs().max()) < vertex_bound and float((ref.joints - j).detach().abs().max()) < joint_bound
-    assert float((posed_vertices(body, pose, shape, off) - v).abs().max()) == 0
+    assert float((posed_vertices(body, pose, shape, off) - v).detach().abs().max()) == 0
     wv = torch.randn(v.shape, generator=g).to(dtype)
     want = torch.autograd.grad((ref.vertices * wv).sum() + (ref.joints * w).sum(), (pose, shape, off))
     got = torch.autograd.grad((v * wv).sum() + (j * w).sum(), (pose, shape, off))
