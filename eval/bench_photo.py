@@ -662,7 +662,10 @@ def main():
     import os
 
     load = " ".join(f"{x:.1f}" for x in os.getloadavg())
-    append_section(args.out, section_text("bench_photo.py", [
+    # A run of some blocks only is its own benchmark in BENCHMARKS.md's summary: an oracle-only run
+    # must not stand in for the latest as-a-user run.
+    title = "bench_photo.py" if args.blocks == "user,oracle" else f"bench_photo.py --blocks {args.blocks}"
+    append_section(args.out, section_text(title, [
         f"Machine: {machine()}; torch threads {torch.get_num_threads()}; {models_note}; load average at the end {load}.{note}",
         ("Two blocks: **as a user** (the photo alone) and **oracle** (exact mask, true keypoints and focal). "
          "The in-view PSNR is what --refine optimises; the unseen-view IoUs are the check that it did not only fit the photo.")], rows))
