@@ -261,7 +261,7 @@ def test_closed_form_body_terms_match_the_full_forward(body, body64, dtype):
     gp, gs = torch.autograd.grad((mine * w).sum(), (pose, shape))
 
     def close(a, b, n):  # componentwise, against the largest component (the sums mix signs)
-        return float((a - b).abs().max()) <= _summation_bound(n, float(b.abs().max()) * max(1.0, float(w.abs().max())), dtype) * 10
+        return float((a - b).abs().max()) <= _summation_bound(n, float(b.abs().max()) * max(1.0, float(w.abs().max())), dtype)
 
     # Gradients: each back through the same sums, and the chain of up to num_joints bone transforms.
     n_grad = nnz + blend + 4 * body.num_joints
